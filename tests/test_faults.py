@@ -293,11 +293,12 @@ def test_a_flood_at_ten_times_the_feedback_rate_breaks_neither_schedule_nor_coun
     # is either sent or counted as skipped, and the cycle is sent to its last sample. (How late a frame
     # leaves depends on the machine - the flood sources share this process and its two cores - and is
     # measured in bench/, not asserted here.)
-    k = result.scheduled_s * 100.0
+    run = read_run(log)
+    k = np.array([m["scheduled_s"] for _, m in run.setpoints]) * 100.0
+    assert k.size == result.frames_sent
     assert np.allclose(k, np.round(k), atol=1e-6) and np.all(np.diff(np.round(k)) >= 1)
     assert result.frames_sent + result.skipped_frames == int(round(k[-1])) + 1
     assert result.cycle_time_reached_s == pytest.approx(trapezoid().duration_s)
-    run = read_run(log)
     assert run.complete and run.frames["rx"] >= injector.sent["foreign"] + babbler.sent - 27
 
 

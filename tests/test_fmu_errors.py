@@ -92,11 +92,20 @@ def test_unknown_and_bad_parameters(fmu_path):
     # a parameter name the FMU does not have is a bad option (exit 2), listing the ones it has
     with pytest.raises(InputError, match=r"--param mass: .* has no Real parameter of that name \(parameters: mass_kg, "):
         FmuModel(fmu_path, parameters={"mass": 1500})
-    with pytest.raises(FmuError) as err:
+    # outside the min/max the model description declares: a bad option too, before the FMU is instantiated
+    with pytest.raises(InputError, match=r"--param mass_kg: -5 kg is outside the range of mass_kg that .* "
+                                         r"declares \(minimum 0 kg\)"):
         FmuModel(fmu_path, parameters={"mass_kg": -5})
-    assert str(err.value).endswith("fmi2ExitInitializationMode failed at t = 0.000 s: mass_kg = -5: must be > 0")
-    with pytest.raises(FmuError, match="rotating_inertia_factor = 0.5: must be >= 1"):
+    with pytest.raises(InputError, match=r"--param rotating_inertia_factor: 0.5 is outside .* \(minimum 1\)"):
         FmuModel(fmu_path, parameters={"rotating_inertia_factor": 0.5})
+    with pytest.raises(InputError, match=r"--param brake_hold_fraction: 1.5 is outside .* \(maximum 1\)"):
+        FmuModel(fmu_path, parameters={"brake_hold_fraction": 1.5})
+    with pytest.raises(InputError, match=r"--param driver_tau_s: nan is not a finite number"):
+        FmuModel(fmu_path, parameters={"driver_tau_s": float("nan")})
+    # inside the declared range but refused by the model itself (mass must be > 0; FMI bounds are inclusive)
+    with pytest.raises(FmuError) as err:
+        FmuModel(fmu_path, parameters={"mass_kg": 0})
+    assert str(err.value).endswith("fmi2ExitInitializationMode failed at t = 0.000 s: mass_kg = 0: must be > 0")
     with pytest.raises(InputError, match="--param driver_tau_s: 'fast' is not a number"):
         parse_parameters(["driver_tau_s=fast"])
 

@@ -16,7 +16,8 @@ from dynotools.can.bus import open_bus
 from dynotools.can.codec import load_protocol
 from dynotools.can.compare import compare_run
 from dynotools.can.demo import replay_against_sim
-from dynotools.can.replay import SetpointProfile, run_replay, setpoint_timing
+from dynotools.can.replay import SetpointProfile, run_replay
+from dynotools.can.timing import setpoint_timing
 from dynotools.cycle import Cycle, save_cycle
 from dynotools.errors import BusError, InputError, ReplayAborted
 from dynotools.recording import read_run
@@ -233,3 +234,41 @@ def test_two_processes_over_udp_multicast_and_sigterm(tmp_path, cli):
     run = read_run(log)
     assert run.complete and any(m.startswith("abort: SIGTERM") for m in messages(run))
     assert setpoint_rows(run)[-1]["run_mode"] == RunMode.STOP
+
+
+def test_running_timing_statistics_match_numpy_on_the_grid():
+    """The fixed-memory accumulator gives numpy's inverted-CDF percentiles of the 1 us grid, and the
+    exact maximum, late count and drift, including stalls beyond the fine table (> 0.1 s)."""
+    from dynotools.can.timing import Quantiles, SetpointTiming, SpeedErrorStats
+    rng = np.random.default_rng(7)
+    rate = 100.0
+    sched = np.arange(20000) / rate
+    lateness = np.abs(rng.normal(0.0, 0.0003, sched.size))
+    lateness[[500, 9000, 15000]] = [0.25, 0.0072, 1.3]          # two stalls past the fine table
+    sent = sched + lateness
+    t = SetpointTiming(rate)
+    for a, b in zip(sched.tolist(), sent.tolist()):
+        t.add(a, b)
+    d = t.as_dict(skipped_frames=3)
+    period = np.diff(sent)
+    jitter = np.abs(period - 1 / rate)
+    on_grid = lambda x: np.round(x * 1e6) / 1e6                  # noqa: E731
+    for key, values, q in (("period_p50_ms", period, 50), ("period_p99_ms", period, 99),
+                           ("jitter_p99_ms", jitter, 99)):
+        expected = np.percentile(on_grid(values), q, method="inverted_cdf") * 1e3
+        assert d[key] == pytest.approx(expected, abs=1e-9), key
+    assert d["period_max_ms"] == pytest.approx(period.max() * 1e3, rel=1e-12)
+    assert d["jitter_max_ms"] == pytest.approx(jitter.max() * 1e3, rel=1e-12)
+    assert d["late_frames"] == int(np.count_nonzero(lateness > 0.5 / rate)) == 3
+    assert d["drift_end_ms"] == pytest.approx(lateness[-1] * 1e3)
+    assert d["frames"] == sched.size and d["skipped_frames"] == 3
+    # quantiles that fall among the stalls are on the 1 ms grid
+    q = Quantiles()
+    for v in (0.001, 0.002, 0.2504, 1.3):
+        q.add(v)
+    assert q.quantile(0.25) == pytest.approx(0.001) and q.quantile(0.75) == pytest.approx(0.250)
+    assert q.quantile(1.0) == pytest.approx(1.3) and q.max == 1.3 and Quantiles().quantile(0.5) is None
+    e = SpeedErrorStats()
+    for v in (1.0, -3.0, 2.0):
+        e.add(v)
+    assert e.rms == pytest.approx(np.sqrt(14 / 3)) and e.max_abs == 3.0 and SpeedErrorStats().rms is None

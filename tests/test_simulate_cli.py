@@ -60,7 +60,7 @@ def test_param_and_map_options(cli, fmu_path):
 
 @pytest.mark.parametrize("args,needle", [
     (["--map", "v=speed"], "no variable 'speed' for v (mapped to 'speed'); inputs: v_ref, a_ref, driver_enable;"),
-    (["--param", "mass_kg=-1"], "mass_kg = -1: must be > 0"),
+    (["--param", "mass_kg=0"], "mass_kg = 0: must be > 0"),
 ])
 def test_fmu_errors_exit_6_with_one_line(cli, fmu_path, args, needle):
     done = cli("simulate", "ece15", "--fmu", fmu_path, *args)
@@ -73,6 +73,14 @@ def test_unknown_parameter_is_a_bad_option_exit_2(cli, fmu_path):
     done = cli("simulate", "ece15", "--fmu", fmu_path, "--param", "mass=1")
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and "--param mass:" in done.stderr and "mass_kg" in done.stderr
+    assert done.stdout == ""
+
+
+def test_parameter_outside_the_declared_range_is_a_bad_option_exit_2(cli, fmu_path):
+    done = cli("simulate", "ece15", "--fmu", fmu_path, "--param", "mass_kg=-5")
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert "--param mass_kg: -5 kg is outside the range of mass_kg" in done.stderr and "(minimum 0 kg)" in done.stderr
     assert done.stdout == ""
 
 

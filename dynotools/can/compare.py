@@ -17,7 +17,7 @@ import numpy as np
 from ..cycle import Cycle, parse_cycle_text
 from ..errors import InputError
 from ..recording import CYCLE_ATTACHMENT, FEEDBACK_TOPIC, SETPOINT_TOPIC, read_run
-from .replay import setpoint_timing
+from .timing import setpoint_timing
 
 _REJECT_RE = re.compile(r"^rejected feedback frame: ([^:]+)")
 

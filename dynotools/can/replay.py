@@ -41,7 +41,6 @@ system permits it, and says in the log what it got.
 
 from __future__ import annotations
 
-import array
 import collections
 import contextlib
 import gc
@@ -58,6 +57,7 @@ import numpy as np
 from .. import recording as rec
 from ..errors import BusError, ReplayAborted
 from .bus import WallClock, receive_until, send_frame, sleep_until
+from .timing import SetpointTiming, SpeedErrorStats
 from .codec import CounterCheck, FrameRejected, RunMode
 
 DEFAULT_RATE_HZ = 100.0
@@ -191,12 +191,11 @@ class ReplayResult:
     speedup: float
     cycle_duration_s: float
     cycle_time_reached_s: float
-    scheduled_s: np.ndarray           # scheduled send times, s since t0
-    sent_s: np.ndarray                # actual send times, s since t0
+    timing_stats: SetpointTiming      # send times of every setpoint, in fixed memory
     skipped_frames: int
     feedback_accepted: int
     rejected: dict = field(default_factory=dict)
-    speed_error_kmh: np.ndarray = field(default_factory=lambda: np.zeros(0))  # run phase, km/h
+    speed_error: SpeedErrorStats = field(default_factory=SpeedErrorStats)  # run phase, km/h
     ramp_down_s: float | None = None
     foreign_frames: int = 0           # received frames that are not feedback (other ids, remote, error)
     send_errors: int = 0              # setpoint frames that could not be sent (after the retries)
@@ -204,14 +203,14 @@ class ReplayResult:
 
     @property
     def frames_sent(self) -> int:
-        return int(self.sent_s.size)
+        return self.timing_stats.frames
 
     def timing(self) -> dict:
         """Period statistics of the setpoint stream (ms) and the drift of the last frame."""
-        return setpoint_timing(self.scheduled_s, self.sent_s, self.rate_hz, self.skipped_frames)
+        return self.timing_stats.as_dict(self.skipped_frames)
 
     def summary(self) -> dict:
-        err = np.asarray(self.speed_error_kmh, dtype=float)
+        err = self.speed_error
         return {
             "outcome": self.outcome,
             "reason": self.reason,
@@ -224,42 +223,14 @@ class ReplayResult:
             "feedback_accepted": self.feedback_accepted,
             "feedback_rejected": dict(self.rejected),
             "feedback_rejected_total": int(sum(self.rejected.values())),
-            "speed_error_rms_kmh": float(np.sqrt(np.mean(err ** 2))) if err.size else None,
-            "speed_error_max_kmh": float(np.max(np.abs(err))) if err.size else None,
+            "speed_error_rms_kmh": err.rms,
+            "speed_error_max_kmh": err.max_abs if err.count else None,
             "ramp_down_s": self.ramp_down_s,
             "foreign_frames": self.foreign_frames,
             "send_errors": self.send_errors,
             "bus_error": self.bus_error,
             "timing": self.timing(),
         }
-
-
-def setpoint_timing(scheduled_s, sent_s, rate_hz: float, skipped_frames: int = 0) -> dict:
-    """Period p50/p99/max, jitter (|period - 1/rate|) p99/max, lateness and drift, all in ms.
-
-    A frame is *late* when it left more than half a period after its scheduled time.
-    """
-    scheduled_s = np.asarray(scheduled_s, dtype=float)
-    sent_s = np.asarray(sent_s, dtype=float)
-    nominal = 1.0 / rate_hz
-    out = {"frames": int(sent_s.size), "nominal_period_ms": nominal * 1e3, "skipped_frames": int(skipped_frames)}
-    if sent_s.size < 2:
-        return out | {"period_p50_ms": None, "period_p99_ms": None, "period_max_ms": None,
-                      "jitter_p99_ms": None, "jitter_max_ms": None, "late_frames": 0, "lateness_max_ms": None,
-                      "drift_end_ms": None}
-    period = np.diff(sent_s)
-    jitter = np.abs(period - nominal)
-    lateness = sent_s - scheduled_s
-    return out | {
-        "period_p50_ms": float(np.percentile(period, 50) * 1e3),
-        "period_p99_ms": float(np.percentile(period, 99) * 1e3),
-        "period_max_ms": float(period.max() * 1e3),
-        "jitter_p99_ms": float(np.percentile(jitter, 99) * 1e3),
-        "jitter_max_ms": float(jitter.max() * 1e3),
-        "late_frames": int(np.count_nonzero(lateness > nominal / 2)),
-        "lateness_max_ms": float(lateness.max() * 1e3),
-        "drift_end_ms": float(lateness[-1] * 1e3),
-    }
 
 
 class _NullRecorder:
@@ -350,9 +321,9 @@ class _Replay:
         self.last_feedback = None
         self.last_valid_rx = None
         self.fault_seen = False
-        # 8 bytes a value (a list of floats takes 32): a 30-min run at 100 Hz keeps ~3 MB, not ~12
-        self.scheduled, self.sent = array.array('d'), array.array('d')
-        self.speed_errors = array.array('d')
+        # running statistics in fixed memory: a run of any length keeps no per-frame arrays
+        self.timing_stats = SetpointTiming(options.rate_hz)
+        self.speed_errors = SpeedErrorStats()
         self.counter = 0
         self.target = (0.0, 0.0)          # last sent (speed m/s, accel m/s^2)
         self.cycle_time_s = 0.0
@@ -400,7 +371,7 @@ class _Replay:
         target_mps = self.target[0]
         error_kmh = (fb.speed_mps - target_mps) * 3.6
         if self.state.phase == "run":
-            self.speed_errors.append(error_kmh)
+            self.speed_errors.add(error_kmh)
         self.state.measured_speed_mps = fb.speed_mps
         self.state.speed_error_kmh = error_kmh
         self.recorder.put(rec.FEEDBACK_TOPIC, t_ns, {
@@ -470,8 +441,7 @@ class _Replay:
             self.counter = (self.counter + 1) % 16
             self.target = (speed_mps, accel_mps2)
             return self._next_slot(k)
-        self.scheduled.append(t_k - self.t0)
-        self.sent.append(t_send - self.t0)
+        self.timing_stats.add(t_k - self.t0, t_send - self.t0)
         t_ns = self.clock.ns(t_send)
         self.recorder.put(rec.SETPOINT_TOPIC, t_ns, {
             "cycle_time_s": self.cycle_time_s, "speed_kmh": speed_mps * 3.6, "speed_mps": speed_mps,
@@ -585,18 +555,16 @@ class _Replay:
         reached = self.cycle_time_s
         if abort is None:
             result = ReplayResult("completed", "end of cycle", 0, opts.rate_hz, opts.speedup,
-                                  self.profile.duration_s, reached, np.array(self.scheduled),
-                                  np.array(self.sent), self.skipped, self.accepted, dict(self.rejected),
-                                  np.array(self.speed_errors), ramp_down_s, self.foreign, self.send_errors,
-                                  self.bus_error)
-            self._event(rec.INFO, f"stop: cycle completed, {len(self.sent)} setpoints sent, "
+                                  self.profile.duration_s, reached, self.timing_stats, self.skipped,
+                                  self.accepted, dict(self.rejected), self.speed_errors, ramp_down_s,
+                                  self.foreign, self.send_errors, self.bus_error)
+            self._event(rec.INFO, f"stop: cycle completed, {self.timing_stats.frames} setpoints sent, "
                                   f"{sum(self.rejected.values())} feedback frames rejected")
             return result
         reason, code = abort
         result = ReplayResult("aborted", reason, code, opts.rate_hz, opts.speedup, self.profile.duration_s,
-                              reached, np.array(self.scheduled), np.array(self.sent), self.skipped,
-                              self.accepted, dict(self.rejected), np.array(self.speed_errors), ramp_down_s,
-                              self.foreign, self.send_errors, self.bus_error)
+                              reached, self.timing_stats, self.skipped, self.accepted, dict(self.rejected),
+                              self.speed_errors, ramp_down_s, self.foreign, self.send_errors, self.bus_error)
         self._event(rec.ERROR, f"stop: aborted at cycle time {reached:.1f} s ({reason})")
         if code in (130, 143):
             err = ReplayInterrupted(f"replay interrupted by {reason} at cycle time {reached:.1f} s; "

@@ -19,6 +19,7 @@ Exchange only, no binary for this platform, a missing variable, a failing FMI ca
 from __future__ import annotations
 
 import ctypes
+import math
 import shutil
 import zipfile
 from dataclasses import dataclass
@@ -233,6 +234,20 @@ def _resolve_roles(info: FmuInfo, variable_map: dict | None):
 
 # --------------------------------------------------------------------------------------------- the instance
 
+def _check_declared_range(variable, value: float, where: str, fmu_path) -> None:
+    """Refuse ``value`` outside the ``min``/``max`` the model description declares for ``variable``
+    (FMI 2.0 section 2.2.7: the bounds are inclusive), so that a bad value is a usage error (exit 2)
+    before the FMU is instantiated, not a failure of the model at initialisation."""
+    if not math.isfinite(value):
+        raise InputError(f"{where}: {value!r} is not a finite number")
+    unit = f" {variable.unit}" if getattr(variable, "unit", None) else ""
+    for bound, text, outside in ((variable.min, "minimum", value < float(variable.min or 0)),
+                                 (variable.max, "maximum", value > float(variable.max or 0))):
+        if bound is not None and outside:
+            raise InputError(f"{where}: {value:g}{unit} is outside the range of {variable.name} that "
+                             f"{fmu_path} declares ({text} {float(bound):g}{unit})")
+
+
 class FmuModel:
     """One FMI 2.0 Co-Simulation FMU instance, stepped by value through FMPy's ``FMU2Slave``.
 
@@ -308,7 +323,9 @@ class FmuModel:
                 params = self.info.names("parameter")
                 raise InputError(f"--param {name}: {self.path} has no Real parameter of that name "
                                  f"(parameters: {', '.join(params) if params else '(none)'})")
-            values[name] = float(value)
+            value = float(value)
+            _check_declared_range(settable[name], value, f"--param {name}", self.path)
+            values[name] = value
         return {name: (settable[name].valueReference, value) for name, value in values.items()}
 
     def _logger(self, env, instance_name, status, category, message):

@@ -101,49 +101,49 @@
       <Real unit="J"/>
     </ScalarVariable>
     <!-- 18 --><ScalarVariable name="mass_kg" valueReference="100" causality="parameter" variability="fixed" initial="exact" description="Test mass m (m_eff = rotating_inertia_factor m)">
-      <Real unit="kg" start="1600"/>
+      <Real unit="kg" start="1600" min="0" max="1e+06"/>
     </ScalarVariable>
     <!-- 19 --><ScalarVariable name="rotating_inertia_factor" valueReference="101" causality="parameter" variability="fixed" initial="exact" description="Effective mass / test mass (rotating inertia of wheels and driveline), >= 1">
-      <Real start="1"/>
+      <Real start="1" min="1" max="10"/>
     </ScalarVariable>
     <!-- 20 --><ScalarVariable name="f0_n" valueReference="102" causality="parameter" variability="fixed" initial="exact" description="Road load constant term f0">
-      <Real unit="N" start="204.048"/>
+      <Real unit="N" start="204.048" min="0" max="1e+06"/>
     </ScalarVariable>
     <!-- 21 --><ScalarVariable name="f1_n_per_mps" valueReference="103" causality="parameter" variability="fixed" initial="exact" description="Road load linear term f1">
-      <Real unit="kg/s" start="0"/>
+      <Real unit="kg/s" start="0" min="0" max="1e+06"/>
     </ScalarVariable>
     <!-- 22 --><ScalarVariable name="f2_n_per_mps2" valueReference="104" causality="parameter" variability="fixed" initial="exact" description="Road load quadratic term f2">
-      <Real unit="kg/m" start="0.5547"/>
+      <Real unit="kg/m" start="0.5547" min="0" max="1e+06"/>
     </ScalarVariable>
     <!-- 23 --><ScalarVariable name="max_tractive_force_n" valueReference="105" causality="parameter" variability="fixed" initial="exact" description="Largest tractive force at the wheels">
-      <Real unit="N" start="6000"/>
+      <Real unit="N" start="6000" min="0" max="1e+08"/>
     </ScalarVariable>
     <!-- 24 --><ScalarVariable name="max_power_w" valueReference="106" causality="parameter" variability="fixed" initial="exact" description="Largest wheel power (rated power)">
-      <Real unit="W" start="120000"/>
+      <Real unit="W" start="120000" min="0" max="1e+09"/>
     </ScalarVariable>
     <!-- 25 --><ScalarVariable name="max_brake_force_n" valueReference="107" causality="parameter" variability="fixed" initial="exact" description="Brake force at full brake pedal">
-      <Real unit="N" start="16000"/>
+      <Real unit="N" start="16000" min="0" max="1e+08"/>
     </ScalarVariable>
     <!-- 26 --><ScalarVariable name="v_start_mps" valueReference="108" causality="parameter" variability="fixed" initial="exact" description="Speed at the start">
-      <Real unit="m/s" start="0"/>
+      <Real unit="m/s" start="0" min="0" max="200"/>
     </ScalarVariable>
     <!-- 27 --><ScalarVariable name="substep_s" valueReference="109" causality="parameter" variability="fixed" initial="exact" description="Fixed internal integration step (each communication step is split into equal substeps no longer than this)">
-      <Real unit="s" start="0.001"/>
+      <Real unit="s" start="0.001" min="0" max="0.1"/>
     </ScalarVariable>
     <!-- 28 --><ScalarVariable name="driver_tau_s" valueReference="110" causality="parameter" variability="fixed" initial="exact" description="Driver speed-loop time constant: K_p = m_eff / driver_tau_s">
-      <Real unit="s" start="0.5"/>
+      <Real unit="s" start="0.5" min="0" max="1000"/>
     </ScalarVariable>
     <!-- 29 --><ScalarVariable name="driver_ti_s" valueReference="111" causality="parameter" variability="fixed" initial="exact" description="Driver integral time: K_i = K_p / driver_ti_s">
-      <Real unit="s" start="4"/>
+      <Real unit="s" start="4" min="0" max="1e+06"/>
     </ScalarVariable>
     <!-- 30 --><ScalarVariable name="driver_ff_gain" valueReference="112" causality="parameter" variability="fixed" initial="exact" description="Weight of the driver's feed-forward m_eff a_ref + F_road(v_ref), 0..2">
-      <Real start="1"/>
+      <Real start="1" min="0" max="2"/>
     </ScalarVariable>
     <!-- 31 --><ScalarVariable name="brake_hold_fraction" valueReference="113" causality="parameter" variability="fixed" initial="exact" description="Brake pedal the driver holds while stopped at v_ref = 0">
-      <Real start="0.2"/>
+      <Real start="0.2" min="0" max="1"/>
     </ScalarVariable>
     <!-- 32 --><ScalarVariable name="actuator_tau_s" valueReference="114" causality="parameter" variability="fixed" initial="exact" description="First-order lag of the tractive and brake forces behind the pedals (powertrain and brake response); 0 = immediate">
-      <Real unit="s" start="0.15"/>
+      <Real unit="s" start="0.15" min="0" max="10"/>
     </ScalarVariable>
   </ModelVariables>
 
