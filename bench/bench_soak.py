@@ -9,7 +9,12 @@ Goals (issue "hardening", the CAN issue's timing goals):
 
 The machine is shared: after the run, a bare ``time.sleep`` loop on the same schedule (no bus, no
 threads) runs for ``--baseline-s`` and is printed beside the figures, as in ``bench_replay.py``; when
-it is late by milliseconds, so is any Python process at that time. Prints one markdown row:
+it is late by milliseconds, so is any Python process at that time. During the run, a separate
+*witness* process runs the same bare loop and notes every moment it woke more than
+``--witness-threshold-ms`` late; each gap of the setpoint stream longer than the jitter goal (read
+back from the MCAP log) is then checked against those moments: a gap that overlaps a stall of an
+unrelated process belongs to the machine, one that does not belongs to the replay. Prints one
+markdown row and the stall comparison:
 
     python3 bench/bench_soak.py                 # 30 minutes
     python3 bench/bench_soak.py --minutes 10
@@ -21,6 +26,7 @@ import argparse
 import datetime
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import threading
@@ -36,6 +42,7 @@ from dynotools.can import DynoSim, ReplayOptions, load_protocol, open_bus  # noq
 from dynotools.can.session import make_fmu_model, replay_cycle  # noqa: E402
 from dynotools.cycle import Cycle  # noqa: E402
 from dynotools.errors import ReplayAborted  # noqa: E402
+from dynotools.recording import read_run  # noqa: E402
 from dynotools.vehicle import load_vehicle  # noqa: E402
 
 
@@ -93,6 +100,52 @@ class RssMonitor:
         return after[0], after[-1], max(after)
 
 
+def witness(out_path: str, rate_hz: float, threshold_ms: float) -> None:
+    """The witness process: a bare sleep loop on an absolute ``rate_hz`` schedule that appends
+    ``deadline_ns woke_ns`` (Unix time) to ``out_path`` each time it wakes > ``threshold_ms`` late,
+    until it is terminated."""
+    period = 1.0 / rate_hz
+    perf0, wall0 = time.perf_counter(), time.time_ns()
+    with open(out_path, "w", buffering=1) as out:
+        k = 0
+        while True:
+            k += 1
+            deadline = perf0 + k * period
+            remaining = deadline - time.perf_counter()
+            if remaining > 0:
+                time.sleep(remaining)
+            now = time.perf_counter()
+            if (now - deadline) * 1e3 > threshold_ms:
+                out.write(f"{wall0 + int((deadline - perf0) * 1e9)} {wall0 + int((now - perf0) * 1e9)}\n")
+                k = int((now - perf0) / period)     # skip the passed slots, like the replay
+
+
+def read_stalls(path) -> list[tuple[int, int]]:
+    with open(path) as f:
+        return [tuple(int(x) for x in line.split()) for line in f if line.strip()]
+
+
+def compare_stalls(log_path, rate_hz: float, goal_ms: float, stalls) -> dict:
+    """Gaps of the setpoint stream (period - nominal > ``goal_ms``) from the MCAP log, and how many of
+    them overlap a stall of the witness process."""
+    sent_ns = np.array([t for t, _ in read_run(log_path).setpoints], dtype=np.int64)
+    period_ms = np.diff(sent_ns) / 1e6
+    gaps = np.flatnonzero(period_ms - 1e3 / rate_hz > goal_ms)
+    st = np.array(stalls, dtype=np.int64).reshape(-1, 2)
+    shared = 0
+    for i in gaps:
+        a, b = sent_ns[i], sent_ns[i + 1]
+        if st.size and np.any((st[:, 0] < b) & (st[:, 1] > a)):
+            shared += 1
+    worst = int(np.argmax(period_ms)) if period_ms.size else None
+    return {"gaps": int(gaps.size), "gaps_with_witness_stall": shared,
+            "witness_stalls": int(st.shape[0]),
+            "witness_stall_max_ms": float(((st[:, 1] - st[:, 0]) / 1e6).max()) if st.size else 0.0,
+            "worst_gap_ms": float(period_ms[worst]) if worst is not None else None,
+            "worst_gap_witness_overlap": bool(worst is not None and st.size and np.any(
+                (st[:, 0] < sent_ns[worst + 1]) & (st[:, 1] > sent_ns[worst])))}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=30.0, help="real time of the replay, min")
@@ -104,7 +157,13 @@ def main(argv=None):
                              "machine does not end the soak")
     parser.add_argument("--baseline-s", type=float, default=30.0, help="bare sleep loop after the run, s")
     parser.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO for the send thread")
+    parser.add_argument("--witness-threshold-ms", type=float, default=2.0,
+                        help="the witness process notes each wake-up later than this, ms")
+    parser.add_argument("--witness-out", help=argparse.SUPPRESS)   # run as the witness process
     args = parser.parse_args(argv)
+    if args.witness_out:
+        witness(args.witness_out, args.rate_hz, args.witness_threshold_ms)
+        return
 
     duration_s = args.minutes * 60.0
     protocol = load_protocol()
@@ -120,6 +179,10 @@ def main(argv=None):
     outcome = "completed"
     with tempfile.TemporaryDirectory() as log_dir:
         log = Path(log_dir) / "soak.mcap"
+        stalls_path = Path(log_dir) / "witness.txt"
+        witness_proc = subprocess.Popen([sys.executable, __file__, "--witness-out", str(stalls_path),
+                                         "--rate-hz", str(args.rate_hz),
+                                         "--witness-threshold-ms", str(args.witness_threshold_ms)])
         try:
             result = replay_cycle(buses[1], protocol, soak_cycle(duration_s), options, log_path=log,
                                   vehicle_name="paper")
@@ -133,7 +196,10 @@ def main(argv=None):
             for bus in buses:
                 bus.shutdown()
             model.close()
+            witness_proc.terminate()
+            witness_proc.wait(5)
         log_mb = log.stat().st_size / 1e6 if log.exists() else float("nan")
+        stalls = compare_stalls(log, args.rate_hz, 5.0, read_stalls(stalls_path))
     base = sleep_baseline(args.rate_hz, args.baseline_s)
     timing = result.timing()
     warmup_s = min(60.0, duration_s / 10)
@@ -154,6 +220,11 @@ def main(argv=None):
           f"{timing['drift_end_ms']:.3f} ms | {rss0 / 2**20:.1f} -> {rss1 / 2**20:.1f} ({rss_max / 2**20:.1f}) MiB | "
           f"{growth_mb:+.2f} MiB ({slope:+.2f} MiB/min) | {log_mb:.1f} MB | {base['p99_ms']:.3f} / {base['max_ms']:.3f} ms | "
           f"{'yes' if ok else 'no'} |", flush=True)
+    print(f"\nsetpoint gaps > 5 ms over nominal: {stalls['gaps']}, of which {stalls['gaps_with_witness_stall']} "
+          f"overlap a stall (> {args.witness_threshold_ms:g} ms) of the witness process; witness stalls: "
+          f"{stalls['witness_stalls']}, longest {stalls['witness_stall_max_ms']:.1f} ms; worst setpoint gap "
+          f"{stalls['worst_gap_ms']:.1f} ms, {'overlapping' if stalls['worst_gap_witness_overlap'] else 'not overlapping'}"
+          f" a witness stall", flush=True)
 
 
 if __name__ == "__main__":
