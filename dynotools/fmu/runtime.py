@@ -241,11 +241,14 @@ def _check_declared_range(variable, value: float, where: str, fmu_path) -> None:
     if not math.isfinite(value):
         raise InputError(f"{where}: {value!r} is not a finite number")
     unit = f" {variable.unit}" if getattr(variable, "unit", None) else ""
-    for bound, text, outside in ((variable.min, "minimum", value < float(variable.min or 0)),
-                                 (variable.max, "maximum", value > float(variable.max or 0))):
-        if bound is not None and outside:
-            raise InputError(f"{where}: {value:g}{unit} is outside the range of {variable.name} that "
-                             f"{fmu_path} declares ({text} {float(bound):g}{unit})")
+    if variable.min is not None and value < float(variable.min):
+        bound = f"minimum {float(variable.min):g}{unit}"
+    elif variable.max is not None and value > float(variable.max):
+        bound = f"maximum {float(variable.max):g}{unit}"
+    else:
+        return
+    raise InputError(f"{where}: {value:g}{unit} is outside the range of {variable.name} that "
+                     f"{fmu_path} declares ({bound})")
 
 
 class FmuModel:
