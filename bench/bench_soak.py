@@ -9,12 +9,13 @@ Goals (issue "hardening", the CAN issue's timing goals):
 
 The machine is shared: after the run, a bare ``time.sleep`` loop on the same schedule (no bus, no
 threads) runs for ``--baseline-s`` and is printed beside the figures, as in ``bench_replay.py``; when
-it is late by milliseconds, so is any Python process at that time. During the run, a separate
-*witness* process runs the same bare loop and notes every moment it woke more than
+it is late by milliseconds, so is any Python process at that time. During the run, one *witness*
+process per CPU (pinned to it) runs the same bare loop and notes every moment it woke more than
 ``--witness-threshold-ms`` late; each gap of the setpoint stream longer than the jitter goal (read
 back from the MCAP log) is then checked against those moments: a gap that overlaps a stall of an
-unrelated process belongs to the machine, one that does not belongs to the replay. Prints one
-markdown row and the stall comparison:
+unrelated process belongs to the machine, one that overlaps none belongs to the replay. A VM can
+stall one virtual CPU and not the other, hence a witness on each. Prints one markdown row and the
+stall comparison:
 
     python3 bench/bench_soak.py                 # 30 minutes
     python3 bench/bench_soak.py --minutes 10
@@ -100,10 +101,12 @@ class RssMonitor:
         return after[0], after[-1], max(after)
 
 
-def witness(out_path: str, rate_hz: float, threshold_ms: float) -> None:
-    """The witness process: a bare sleep loop on an absolute ``rate_hz`` schedule that appends
-    ``deadline_ns woke_ns`` (Unix time) to ``out_path`` each time it wakes > ``threshold_ms`` late,
-    until it is terminated."""
+def witness(out_path: str, rate_hz: float, threshold_ms: float, cpu: int | None) -> None:
+    """The witness process: a bare sleep loop on an absolute ``rate_hz`` schedule, pinned to ``cpu``,
+    that appends ``deadline_ns woke_ns`` (Unix time) to ``out_path`` each time it wakes
+    > ``threshold_ms`` late, until it is terminated."""
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     period = 1.0 / rate_hz
     perf0, wall0 = time.perf_counter(), time.time_ns()
     with open(out_path, "w", buffering=1) as out:
@@ -120,30 +123,36 @@ def witness(out_path: str, rate_hz: float, threshold_ms: float) -> None:
                 k = int((now - perf0) / period)     # skip the passed slots, like the replay
 
 
-def read_stalls(path) -> list[tuple[int, int]]:
+def read_stalls(path) -> np.ndarray:
+    """The stalls a witness wrote: an (n, 2) array of (deadline, woke) Unix times, ns."""
     with open(path) as f:
-        return [tuple(int(x) for x in line.split()) for line in f if line.strip()]
+        rows = [[int(x) for x in line.split()] for line in f if line.strip()]
+    return np.array(rows, dtype=np.int64).reshape(-1, 2)
 
 
-def compare_stalls(log_path, rate_hz: float, goal_ms: float, stalls) -> dict:
+def compare_stalls(log_path, rate_hz: float, goal_ms: float, witnesses: list[np.ndarray]) -> dict:
     """Gaps of the setpoint stream (period - nominal > ``goal_ms``) from the MCAP log, and how many of
-    them overlap a stall of the witness process."""
+    them overlap a stall of any witness process, or of every witness (the whole machine stalled)."""
     sent_ns = np.array([t for t, _ in read_run(log_path).setpoints], dtype=np.int64)
     period_ms = np.diff(sent_ns) / 1e6
     gaps = np.flatnonzero(period_ms - 1e3 / rate_hz > goal_ms)
-    st = np.array(stalls, dtype=np.int64).reshape(-1, 2)
-    shared = 0
-    for i in gaps:
+
+    def overlaps(i):
         a, b = sent_ns[i], sent_ns[i + 1]
-        if st.size and np.any((st[:, 0] < b) & (st[:, 1] > a)):
-            shared += 1
+        return [bool(np.any((st[:, 0] < b) & (st[:, 1] > a))) for st in witnesses]
+
+    hits = [overlaps(i) for i in gaps]
     worst = int(np.argmax(period_ms)) if period_ms.size else None
-    return {"gaps": int(gaps.size), "gaps_with_witness_stall": shared,
-            "witness_stalls": int(st.shape[0]),
-            "witness_stall_max_ms": float(((st[:, 1] - st[:, 0]) / 1e6).max()) if st.size else 0.0,
+    stall_ms = np.concatenate([(st[:, 1] - st[:, 0]) / 1e6 for st in witnesses]) if witnesses else np.zeros(0)
+    return {"gaps": int(gaps.size), "gaps_with_any_witness_stall": sum(any(h) for h in hits),
+            "gaps_with_all_witnesses_stalled": sum(all(h) for h in hits),
+            "unexplained_gap_max_ms": max((float(period_ms[i]) for i, h in zip(gaps, hits) if not any(h)),
+                                          default=None),
+            "witnesses": len(witnesses),
+            "witness_stalls": int(stall_ms.size),
+            "witness_stall_max_ms": float(stall_ms.max()) if stall_ms.size else 0.0,
             "worst_gap_ms": float(period_ms[worst]) if worst is not None else None,
-            "worst_gap_witness_overlap": bool(worst is not None and st.size and np.any(
-                (st[:, 0] < sent_ns[worst + 1]) & (st[:, 1] > sent_ns[worst])))}
+            "worst_gap_witness_overlap": bool(worst is not None and any(overlaps(worst)))}
 
 
 def main(argv=None):
@@ -159,10 +168,11 @@ def main(argv=None):
     parser.add_argument("--realtime", action="store_true", help="ask for SCHED_FIFO for the send thread")
     parser.add_argument("--witness-threshold-ms", type=float, default=2.0,
                         help="the witness process notes each wake-up later than this, ms")
-    parser.add_argument("--witness-out", help=argparse.SUPPRESS)   # run as the witness process
+    parser.add_argument("--witness-out", help=argparse.SUPPRESS)   # run as a witness process
+    parser.add_argument("--witness-cpu", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.witness_out:
-        witness(args.witness_out, args.rate_hz, args.witness_threshold_ms)
+        witness(args.witness_out, args.rate_hz, args.witness_threshold_ms, args.witness_cpu)
         return
 
     duration_s = args.minutes * 60.0
@@ -179,10 +189,12 @@ def main(argv=None):
     outcome = "completed"
     with tempfile.TemporaryDirectory() as log_dir:
         log = Path(log_dir) / "soak.mcap"
-        stalls_path = Path(log_dir) / "witness.txt"
-        witness_proc = subprocess.Popen([sys.executable, __file__, "--witness-out", str(stalls_path),
-                                         "--rate-hz", str(args.rate_hz),
-                                         "--witness-threshold-ms", str(args.witness_threshold_ms)])
+        cpus = sorted(os.sched_getaffinity(0))
+        stall_paths = [Path(log_dir) / f"witness-cpu{cpu}.txt" for cpu in cpus]
+        witness_procs = [subprocess.Popen([sys.executable, __file__, "--witness-out", str(path),
+                                           "--witness-cpu", str(cpu), "--rate-hz", str(args.rate_hz),
+                                           "--witness-threshold-ms", str(args.witness_threshold_ms)])
+                         for cpu, path in zip(cpus, stall_paths)]
         try:
             result = replay_cycle(buses[1], protocol, soak_cycle(duration_s), options, log_path=log,
                                   vehicle_name="paper")
@@ -196,10 +208,11 @@ def main(argv=None):
             for bus in buses:
                 bus.shutdown()
             model.close()
-            witness_proc.terminate()
-            witness_proc.wait(5)
+            for proc in witness_procs:
+                proc.terminate()
+                proc.wait(5)
         log_mb = log.stat().st_size / 1e6 if log.exists() else float("nan")
-        stalls = compare_stalls(log, args.rate_hz, 5.0, read_stalls(stalls_path))
+        stalls = compare_stalls(log, args.rate_hz, 5.0, [read_stalls(path) for path in stall_paths])
     base = sleep_baseline(args.rate_hz, args.baseline_s)
     timing = result.timing()
     warmup_s = min(60.0, duration_s / 10)
@@ -220,9 +233,12 @@ def main(argv=None):
           f"{timing['drift_end_ms']:.3f} ms | {rss0 / 2**20:.1f} -> {rss1 / 2**20:.1f} ({rss_max / 2**20:.1f}) MiB | "
           f"{growth_mb:+.2f} MiB ({slope:+.2f} MiB/min) | {log_mb:.1f} MB | {base['p99_ms']:.3f} / {base['max_ms']:.3f} ms | "
           f"{'yes' if ok else 'no'} |", flush=True)
-    print(f"\nsetpoint gaps > 5 ms over nominal: {stalls['gaps']}, of which {stalls['gaps_with_witness_stall']} "
-          f"overlap a stall (> {args.witness_threshold_ms:g} ms) of the witness process; witness stalls: "
-          f"{stalls['witness_stalls']}, longest {stalls['witness_stall_max_ms']:.1f} ms; worst setpoint gap "
+    unexplained = stalls["unexplained_gap_max_ms"]
+    print(f"\nsetpoint gaps > 5 ms over nominal: {stalls['gaps']}, of which {stalls['gaps_with_any_witness_stall']} "
+          f"overlap a stall (> {args.witness_threshold_ms:g} ms) of a witness process (one pinned to each of "
+          f"{stalls['witnesses']} CPUs) and {stalls['gaps_with_all_witnesses_stalled']} a stall of every witness; "
+          f"longest gap overlapping none: {'-' if unexplained is None else f'{unexplained:.1f} ms'}; witness "
+          f"stalls: {stalls['witness_stalls']}, longest {stalls['witness_stall_max_ms']:.1f} ms; worst setpoint gap "
           f"{stalls['worst_gap_ms']:.1f} ms, {'overlapping' if stalls['worst_gap_witness_overlap'] else 'not overlapping'}"
           f" a witness stall", flush=True)
 
