@@ -10,7 +10,7 @@ from cli_runner import run_cli
 #: other's frames; and a wheel is built in the tree's build/ folder, which two builds at once break. Every
 #: other file runs whole on one worker (its module fixtures are made once).
 SERIAL_GROUP = "serial"
-SERIAL_MARKS = ("udp_multicast", '"wheel"')
+SERIAL_MARKS = ("udp_multicast", "multicast_group(", '"wheel"')
 
 
 def pytest_collection_modifyitems(config, items):

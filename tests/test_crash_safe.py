@@ -7,11 +7,9 @@ log must hold exactly the first frames of that stream, in order, missing at most
 """
 
 import json
-import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -21,39 +19,16 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
 from cli_runner import run_cli
-from dynotools.can import DynoSim
-from dynotools.can.bus import open_bus
+from rig import BusWatcher, SimulatedDyno, multicast_group, trapezoid
 from dynotools.can import load_profile
-from dynotools.can.session import make_fmu_model
-from dynotools.cycle import Cycle, save_cycle
+from dynotools.can.bus import open_bus
+from dynotools.cycle import save_cycle
 from dynotools.errors import InputError
 from dynotools.runs import SETPOINT_TOPIC, read_run, unfinished_logs
-from dynotools.vehicle import load_vehicle
 
 PROTOCOL = load_profile()
 SPEEDUP = 4.0
 RATE_HZ = 100.0
-
-
-class SetpointListener:
-    """Decodes every setpoint frame seen on its own bus: (receive time, counter, speed km/h, cycle time s)."""
-
-    def __init__(self, bus):
-        self.bus, self.frames = bus, []
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            msg = self.bus.recv(timeout=0.05)
-            if msg is not None and msg.arbitration_id == PROTOCOL.setpoint_id:
-                sp = PROTOCOL.decode_setpoint(msg.data)
-                self.frames.append((time.monotonic(), sp.counter, sp.speed_kmh, sp.cycle_time_s))
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join()
 
 
 def setpoint_messages_by_mcap_reader(path):
@@ -69,17 +44,19 @@ def setpoint_messages_by_mcap_reader(path):
 
 
 def test_replay_killed_with_sigkill_leaves_a_log_that_compare_recovers(tmp_path):
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
-    v = np.concatenate([np.zeros(2), np.linspace(0, 50, 11), np.full(40, 50.0), np.linspace(50, 0, 11), np.zeros(2)])
+    group = multicast_group()
     cycle_csv = tmp_path / "long.csv"
-    save_cycle(Cycle("long", v / 3.6, 1.0), cycle_csv)          # 65 s of cycle: 16 s at speedup 4
-    model = make_fmu_model(load_vehicle("paper"))
+    save_cycle(trapezoid(50.0, ramp_s=10, hold_s=40, idle_s=2, name="long"), cycle_csv)   # 65 s: 16 s at speedup 4
     sim_bus, listen_bus = open_bus("udp_multicast", group), open_bus("udp_multicast", group)
-    sim = DynoSim(sim_bus, PROTOCOL, model, speedup=SPEEDUP)
-    sim_thread = threading.Thread(target=sim.run, daemon=True)
-    sim_thread.start()
-    sim.ready.wait(5)
-    listener = SetpointListener(listen_bus)
+    dyno = SimulatedDyno(sim_bus, PROTOCOL, SPEEDUP)
+    heard = []        # (receive time, counter, speed km/h, cycle time s) of every setpoint frame on the bus
+
+    def on_frame(msg):
+        if msg.arbitration_id == PROTOCOL.setpoint_id:
+            sp = PROTOCOL.decode_setpoint(msg.data)
+            heard.append((time.monotonic(), sp.counter, sp.speed_kmh, sp.cycle_time_s))
+
+    listener = BusWatcher(listen_bus, on_frame)
     log = tmp_path / "crash.mcap"
     replay = subprocess.Popen([sys.executable, "-m", "dynotools", "replay", str(cycle_csv), "--interface",
                                "udp_multicast", "--channel", group, "--speedup", str(SPEEDUP), "--rate-hz",
@@ -88,7 +65,7 @@ def test_replay_killed_with_sigkill_leaves_a_log_that_compare_recovers(tmp_path)
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and sum(f[3] > 0 for f in listener.frames) < 400:
+        while time.monotonic() < deadline and sum(f[3] > 0 for f in heard) < 400:
             time.sleep(0.02)                                      # 4 s of real time into the run
         replay.send_signal(signal.SIGKILL)
         replay.communicate(timeout=30)
@@ -97,17 +74,14 @@ def test_replay_killed_with_sigkill_leaves_a_log_that_compare_recovers(tmp_path)
         if replay.poll() is None:
             replay.kill()
         listener.stop()
-        sim.stop("test ends")
-        sim_thread.join(10)
+        dyno.close()
         for bus in (sim_bus, listen_bus):
             bus.shutdown()
-        model.close()
     assert replay.returncode == -signal.SIGKILL
     assert not log.exists()                                       # never renamed into place: not complete
     (partial,) = unfinished_logs(log)                             # the hidden .crash.*.mcap beside it
 
     # every setpoint up to the last flush is in the log, in order, as the independent listener saw it
-    heard = listener.frames
     assert len(heard) > 400
     run = read_run(partial)
     assert not run.complete and run.summary == {}

@@ -6,34 +6,23 @@ went out. After ``kill -9`` each hidden ``.run.*.SUFFIX`` file is read back by t
 MCAP reader, python-can's BLF/ASC/TRC/candump readers, asammdf, csv).
 """
 
-import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import can
-import numpy as np
 
-from dynotools.can import DynoSim, load_profile
+from dynotools.can import load_profile
 from dynotools.can.bus import open_bus
-from dynotools.can.session import make_fmu_model
-from dynotools.cycle import Cycle, save_cycle
+from dynotools.cycle import save_cycle
 from dynotools.runs import read_run, unfinished_logs
-from dynotools.vehicle import load_vehicle
+from rig import BusWatcher, SimulatedDyno, multicast_group, trapezoid
 
 PROTOCOL = load_profile()
 SPEEDUP = 4.0
 FORMATS = (".mcap", ".blf", ".asc", ".trc", ".log", ".mf4", ".csv")
-
-
-def _count_setpoints(bus, seen, stop):
-    while not stop.is_set():
-        msg = bus.recv(timeout=0.05)
-        if msg is not None and msg.arbitration_id == PROTOCOL.setpoint_id:
-            seen.append(time.monotonic())
 
 
 def _frames_in(path: Path) -> int | str:
@@ -49,19 +38,18 @@ def _frames_in(path: Path) -> int | str:
 
 
 def test_what_each_format_keeps_when_the_replay_is_killed(tmp_path):
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
-    v = np.concatenate([np.zeros(2), np.linspace(0, 50, 11), np.full(60, 50.0), np.linspace(50, 0, 11), np.zeros(2)])
+    group = multicast_group()
     cycle_csv = tmp_path / "long.csv"
-    save_cycle(Cycle("long", v / 3.6, 1.0), cycle_csv)          # 85 s of cycle: 21 s at speedup 4
-    model = make_fmu_model(load_vehicle("paper"))
+    save_cycle(trapezoid(50.0, ramp_s=10, hold_s=60, idle_s=2, name="long"), cycle_csv)   # 85 s: 21 s at speedup 4
     sim_bus, listen_bus = open_bus("udp_multicast", group), open_bus("udp_multicast", group)
-    sim = DynoSim(sim_bus, PROTOCOL, model, speedup=SPEEDUP)
-    sim_thread = threading.Thread(target=sim.run, daemon=True)
-    sim_thread.start()
-    sim.ready.wait(5)
-    seen, stop = [], threading.Event()
-    listener = threading.Thread(target=_count_setpoints, args=(listen_bus, seen, stop), daemon=True)
-    listener.start()
+    dyno = SimulatedDyno(sim_bus, PROTOCOL, SPEEDUP)
+    seen = []          # every setpoint frame that went out on the bus
+
+    def on_frame(msg):
+        if msg.arbitration_id == PROTOCOL.setpoint_id:
+            seen.append(msg)
+
+    listener = BusWatcher(listen_bus, on_frame)
     logs = [tmp_path / f"run{s}" for s in FORMATS]
     args = [sys.executable, "-m", "dynotools", "replay", str(cycle_csv), "--interface", "udp_multicast",
             "--channel", group, "--speedup", str(SPEEDUP), "--vehicle", "paper", "--no-progress",
@@ -79,13 +67,10 @@ def test_what_each_format_keeps_when_the_replay_is_killed(tmp_path):
     finally:
         if replay.poll() is None:
             replay.kill()
-        stop.set()
-        listener.join(5)
-        sim.stop("test ends")
-        sim_thread.join(10)
+        listener.stop()
+        dyno.close()
         for bus in (sim_bus, listen_bus):
             bus.shutdown()
-        model.close()
     assert replay.returncode == -signal.SIGKILL, (len(seen), err)
     sent = len(seen)
     kept = {}

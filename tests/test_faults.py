@@ -4,7 +4,7 @@ Each fault must end the same way: the replay ramps down, the event is in the log
 documented one (``dynotools/errors.py``), and the MCAP log is complete (footer, summary) and reads back.
 
 - the dyno process killed with SIGKILL: feedback lost, exit 5;
-- the bus fails under the replay (a virtual bus shut down, a UDP socket closed from another thread):
+- the bus fails under the replay (a virtual bus, a udp_multicast bus shut down from another thread):
   python-can raises ``CanOperationError``/``OSError``; exit 5 with the error named;
 - frames with foreign ids, remote frames and frames of the wrong length on the feedback id;
 - a flood at 10 x the feedback rate;
@@ -23,26 +23,21 @@ import can
 import numpy as np
 import pytest
 
-from dynotools.can import SupervisionLimits, DynoSim, Faults, ReplayOptions, RunMode
+from dynotools.can import SupervisionLimits, Faults, ReplayOptions, RunMode
 from dynotools.can.bus import open_bus
 from dynotools.can import load_profile
 from dynotools.runs.compare import compare_run
-from dynotools.can.session import make_fmu_model, replay_cycle
-from dynotools.cycle import Cycle, save_cycle
+from dynotools.can.session import replay_cycle
+from dynotools.cycle import save_cycle
 from dynotools.errors import ReplayAborted
 from dynotools.runs import read_run
 from dynotools.vehicle import load_vehicle
+from rig import BusWatcher, SimulatedDyno, multicast_group, trapezoid
 
 VEHICLE = load_vehicle("paper")
 PROTOCOL = load_profile()
 SPEEDUP = 8.0
 RAMP_MPS2 = 1.5
-
-
-def trapezoid(top_kmh=60.0, ramp_s=12, hold_s=10, idle_s=3):
-    up = np.linspace(0, top_kmh, ramp_s + 1)
-    v = np.concatenate([np.zeros(idle_s), up, np.full(hold_s, top_kmh), up[::-1], np.zeros(idle_s)])
-    return Cycle("trapezoid", v / 3.6, 1.0)
 
 
 def messages(run):
@@ -55,14 +50,11 @@ class Rig:
     def __init__(self, interface="virtual", channel=None, faults=None):
         self.interface = interface
         self.channel = channel or f"faults-{random.getrandbits(40):x}"
-        self.model = make_fmu_model(VEHICLE)
         self.sim_bus = open_bus(interface, self.channel)
         self.replay_bus = open_bus(interface, self.channel)
         self.extra = []
-        self.sim = DynoSim(self.sim_bus, PROTOCOL, self.model, speedup=SPEEDUP, faults=faults, once=True)
-        self.thread = threading.Thread(target=self.sim.run, daemon=True)
-        self.thread.start()
-        self.sim.ready.wait(5)
+        self.dyno = SimulatedDyno(self.sim_bus, PROTOCOL, SPEEDUP, faults=faults, once=True)
+        self.sim = self.dyno.sim
 
     def bus(self):
         """One more node on the same bus."""
@@ -75,11 +67,9 @@ class Rig:
         return replay_cycle(self.replay_bus, PROTOCOL, trapezoid(), options, log_path=log, vehicle_name="paper")
 
     def close(self):
-        self.sim.stop("test ends")
-        self.thread.join(10)
+        self.dyno.close()
         for bus in [self.replay_bus, self.sim_bus, *self.extra]:
             bus.shutdown()
-        self.model.close()
 
 
 @pytest.fixture
@@ -142,12 +132,12 @@ def test_bus_shut_down_under_the_replay_ramps_down_exits_5_and_names_the_error(t
 
 
 def test_udp_socket_closed_from_another_thread_ramps_down_and_exits_5(tmp_path, rig):
-    """udp_multicast (the inter-process bus): its socket closed under it; python-can's send/recv fail
-    (CanOperationError / OSError / ValueError on the closed descriptor)."""
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    """udp_multicast (the inter-process bus): shut down from another thread under the running replay, so
+    its socket is closed and python-can's send/recv fail (CanOperationError / OSError)."""
+    group = multicast_group()
     r = rig(interface="udp_multicast", channel=group)
     log = tmp_path / "udp.mcap"
-    timer = threading.Timer(2.0, r.replay_bus._multicast._socket.close)
+    timer = threading.Timer(2.0, r.replay_bus.shutdown)
     timer.start()
     try:
         with pytest.raises(ReplayAborted) as info:
@@ -242,28 +232,19 @@ def test_frames_of_the_wrong_length_do_not_feed_the_watchdog(tmp_path, rig):
     assert_ramped_down_and_logged(log, "feedback lost")
 
 
-class Babbler:
+class Babbler(BusWatcher):
     """A faulty node that repeats every feedback frame it sees ``copies`` times (a 10 x flood on the
     feedback id, with valid checksums but stale counters)."""
 
     def __init__(self, bus, copies):
-        self.bus, self.copies, self.sent = bus, copies, 0
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        self.copies, self.sent = copies, 0
+        super().__init__(bus, self._repeat)
 
-    def _run(self):
-        while not self._stop.is_set():
-            msg = self.bus.recv(timeout=0.05)
-            if msg is not None and msg.arbitration_id == PROTOCOL.feedback_id:
-                for _ in range(self.copies):
-                    self.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
-                                              is_extended_id=False))
-                    self.sent += 1
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join()
+    def _repeat(self, msg):
+        if msg.arbitration_id == PROTOCOL.feedback_id:
+            for _ in range(self.copies):
+                self.bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False))
+                self.sent += 1
 
 
 def test_a_flood_at_ten_times_the_feedback_rate_breaks_neither_schedule_nor_counters(tmp_path, rig):
@@ -315,7 +296,7 @@ def test_dyno_process_killed_with_sigkill_ramps_down_and_exits_5(tmp_path):
     """dyno-sim and replay as two processes on udp_multicast; the dyno gets SIGKILL mid-run (no
     goodbye on the bus): the watchdog ends the run, the replay ramps down and exits 5, the log is
     complete."""
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    group = multicast_group()
     cycle_csv = tmp_path / "trapezoid.csv"
     save_cycle(trapezoid(), cycle_csv)
     bus = ["--interface", "udp_multicast", "--channel", group]
@@ -350,7 +331,7 @@ def test_a_stalled_replay_process_counts_the_feedback_that_queued_meanwhile(tmp_
     them before it judges the feedback lost, so the run goes on (the missed slots are counted as
     skipped, the cycle continues where it was) and completes with exit 0. (0.4 s stays below the
     dyno's own setpoint timeout of 0.5 s.)"""
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    group = multicast_group()
     cycle_csv = tmp_path / "trapezoid.csv"
     save_cycle(trapezoid(), cycle_csv)
     bus = ["--interface", "udp_multicast", "--channel", group]

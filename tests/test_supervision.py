@@ -11,15 +11,15 @@ import threading
 import numpy as np
 import pytest
 
-from dynotools.can import DynoSim, Faults, ReplayOptions, RunMode, StopRequest, SupervisionLimits, load_profile
+from dynotools.can import Faults, ReplayOptions, RunMode, StopRequest, SupervisionLimits, load_profile
 from dynotools.can.bus import make_message, open_bus
 from dynotools.can.replay import FASTEST_RAMP_DECEL_MPS2, ReplayInterrupted
-from dynotools.can.session import make_fmu_model, replay_cycle
+from dynotools.can.session import replay_cycle
 from dynotools.can.supervision import Supervisor
-from dynotools.cycle import Cycle
 from dynotools.errors import ReplayAborted
 from dynotools.runs import read_run
 from dynotools.vehicle import load_vehicle
+from rig import SimulatedDyno, trapezoid
 
 VEHICLE = load_vehicle("paper")
 SPEEDUP = 8.0
@@ -27,10 +27,8 @@ RATE_HZ = 100.0
 RAMP_MPS2 = 1.5
 
 
-def trapezoid(top_kmh=60.0, ramp_s=12, hold_s=30, idle_s=3):
-    up = np.linspace(0, top_kmh, ramp_s + 1)
-    v = np.concatenate([np.zeros(idle_s), up, np.full(hold_s, top_kmh), up[::-1], np.zeros(idle_s)])
-    return Cycle("trapezoid", v / 3.6, 1.0)
+def cycle():
+    return trapezoid(hold_s=30)
 
 
 class Loop:
@@ -39,12 +37,9 @@ class Loop:
     def __init__(self, protocol, faults=None):
         self.protocol = protocol
         self.channel = f"supervision-{id(self):x}"
-        self.model = make_fmu_model(VEHICLE)
         self.buses = [open_bus("virtual", self.channel) for _ in range(2)]
-        self.sim = DynoSim(self.buses[0], protocol, self.model, speedup=SPEEDUP, faults=faults, once=True)
-        self.thread = threading.Thread(target=self.sim.run, daemon=True)
-        self.thread.start()
-        self.sim.ready.wait(5)
+        self.dyno = SimulatedDyno(self.buses[0], protocol, SPEEDUP, faults=faults, once=True)
+        self.sim = self.dyno.sim
 
     def node(self):
         self.buses.append(open_bus("virtual", self.channel))
@@ -53,14 +48,12 @@ class Loop:
     def replay(self, log, stop=None, **limits):
         options = ReplayOptions(rate_hz=RATE_HZ, speedup=SPEEDUP, ramp_decel_mps2=RAMP_MPS2,
                                 supervision=SupervisionLimits(**limits))
-        return replay_cycle(self.buses[1], self.protocol, trapezoid(), options, log_path=log, stop=stop)
+        return replay_cycle(self.buses[1], self.protocol, cycle(), options, log_path=log, stop=stop)
 
     def close(self):
-        self.sim.stop("test ends")
-        self.thread.join(10)
+        self.dyno.close()
         for bus in self.buses:
             bus.shutdown()
-        self.model.close()
 
 
 @pytest.fixture(params=["dynotools", "vendor_example"])

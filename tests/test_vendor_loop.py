@@ -18,7 +18,6 @@ import json
 import random
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -28,6 +27,8 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import check_profile2_crc
 from mcap.reader import make_reader
+
+from rig import BusWatcher, multicast_group
 
 try:
     import tomllib
@@ -70,21 +71,12 @@ def write_trapezoid(path: Path) -> Path:
 
 # ------------------------------------------------------------------------------------------ the third node
 
-class FrameRecorder:
+class FrameRecorder(BusWatcher):
     """Every frame a python-can bus of its own receives, in the order received, read on a thread."""
 
     def __init__(self, bus):
-        self.bus = bus
         self.frames = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            frame = self.bus.recv(0.05)
-            if frame is not None:
-                self.frames.append(frame)
+        super().__init__(bus, self.frames.append)
 
     def wait_for(self, message, timeout_s):
         deadline = time.monotonic() + timeout_s
@@ -95,8 +87,7 @@ class FrameRecorder:
         return False
 
     def close(self):
-        self._stop.set()
-        self._thread.join(5)
+        self.stop()
         self.bus.shutdown()
 
 
@@ -313,7 +304,7 @@ def check_compare(report, setpoints):
 @pytest.fixture(scope="module")
 def vendor_run(tmp_path_factory):
     """One run of the loop on a udp_multicast group and port of its own: (frames, summaries, log)."""
-    group = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
+    group = multicast_group()
     port = random.randint(40000, 49999)
     recorder = FrameRecorder(can.Bus(interface="udp_multicast", channel=group, port=port))
     bus_options = ["--interface", "udp_multicast", "--channel", group, "--bus-kwargs", f"port={port}"]
