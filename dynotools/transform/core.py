@@ -18,6 +18,7 @@ from ..measures import IDLE, MODE_NAMES, compute_measures, operating_modes
 from ..physics import grade_force_n
 from ..vehicle import load_vehicle
 from .model import build_model
+from .rde_targets import rde_request
 from .problem import (ACCEL_CHECK_TOL_MPS2, MEASURE_TOL_PCT, Problem, accel_excess_mps2, build_problem,
                       format_ranges, time_ranges)
 from .solver import solve
@@ -80,7 +81,8 @@ class TransformResult:
 def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p_avg_w=None, p_max_w=None,
               e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None, v_max_mps=None, objective="similar",
               start=None, reference=None, proximity_weight=None, mode_margin_mps=None, progress=None,
-              strict=True, name=None) -> TransformResult:
+              strict=True, name=None, va_pos95_max_m2ps3=None, rpa_min_mps2=None,
+              rde_valid=False) -> TransformResult:
     """Transform ``cycle`` into an equivalent one for ``vehicle`` (Nyberg et al., IEEE TVT 2017, Sec. VI).
 
     Parameters (SI units)
@@ -104,6 +106,13 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
         objective, elapsed_s.
     strict : raise :class:`TransformError` when a check of the written cycle fails (default);
         otherwise return the result with ``ok`` false.
+    va_pos95_max_m2ps3, rpa_min_mps2 : {bin: value} with bin "urban", "rural" or "motorway": RDE trip
+        dynamics bounds v*a_pos[95] <= value (m^2/s^3) and RPA >= value (m/s^2) in that speed bin.
+    rde_valid : True for valid RDE dynamics (the limits of :mod:`dynotools.rde`) in every bin the cycle
+        has, or a list of bins. The bounds are smooth sufficient rows with each sample kept in its bin
+        (:mod:`dynotools.transform.rde_targets`, docs/method.md section 5); the written file is checked
+        with :func:`dynotools.rde.trip_dynamics` and the report gains ``rde`` (per bin, the keys of
+        ``measures``), ``rde_original`` and ``rde_targets``.
 
     Raises ``InputError`` for impossible inputs (before solving) and ``TransformError`` when the
     NLP is infeasible or the solver fails (naming the requirement that could not be met).
@@ -113,7 +122,7 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     vehicle = load_vehicle(vehicle)
     requirements = dict(alpha=alpha, beta=beta, gamma=gamma, like=like, p_avg_w=p_avg_w, p_max_w=p_max_w,
                         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max_mps2,
-                        v_max_mps=v_max_mps)
+                        v_max_mps=v_max_mps, rde=rde_request(va_pos95_max_m2ps3, rpa_min_mps2, rde_valid))
     settings = dict(objective=objective, start=start, reference=reference, proximity_weight=proximity_weight,
                     mode_margin_mps=mode_margin_mps)
     problem = build_problem(cycle, vehicle, **requirements, **settings)
@@ -159,7 +168,7 @@ DIAGNOSIS_MAX_ITER = 150
 def _optional_requirements(problem: Problem, requirements: dict):
     """(label, changes) for each requirement beyond keeping the modes and a_max, most specific first."""
     targets = problem.targets
-    out = []
+    out = [] if problem.rde is None else problem.rde.optional_requirements()
     if "p_max_w" in targets:
         out.append((f"P_max <= {targets['p_max_w'] / 1000:g} kW", {"p_max_w": None}))
     if "p_avg_w" in targets:
@@ -320,6 +329,10 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
     checks["bounds_held"] = _check(
         bounds_ok, top * KMH_PER_MPS, None if v_max is None else v_max * KMH_PER_MPS, "km/h",
         f"moving speeds {lowest_moving * KMH_PER_MPS:.4g}..{top * KMH_PER_MPS:.4g} km/h{bound_text}")
+    rde_sections = {}
+    if problem.rde is not None:  # trip dynamics of the written file, by the code of `measures`
+        rde_checks, rde_sections = problem.rde.report(written)
+        checks.update(rde_checks)
     ok = all(c["pass"] for c in checks.values())
 
     report = {
@@ -360,6 +373,7 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
         "modes": {MODE_NAMES[m]: int(np.sum(modes == m)) for m in MODE_NAMES},
         "warnings": list(problem.warnings),
     }
+    report.update(rde_sections)
     if cycle.has_grade:
         report["grade"] = grade_report(cycle, written)
     return report, modes

@@ -349,6 +349,8 @@ def build_model(problem: Problem) -> Model:
         blocks.append(decel_rows(problem, v))
     blocks.extend(measure_rows(problem, v))
     blocks.extend(power_rows(problem, v))
+    if problem.rde is not None:  # RDE trip dynamics per speed bin (transform/rde_targets.py)
+        blocks.extend(problem.rde.blocks(problem, v))
     blocks = [b for b in blocks if b.size > 0]
     f, grad, bands = objective_parts(problem, v)
     return Model(x=x, speed=v, free=problem.free_index, objective=f, objective_grad=grad, objective_hess=bands,

@@ -16,6 +16,7 @@ from ..errors import InputError, TransformError
 from ..measures import IDLE, Measures, compute_measures, interval_power_w, operating_modes
 from ..physics import coast_tan_form_holds
 from ..vehicle import PLAUSIBLE_RANGES, Vehicle
+from .rde_targets import plan_rde
 from .segments import load_segment
 
 #: margin (m/s) kept from the mode boundary v_i = v_coast on both sides, so that a
@@ -76,6 +77,8 @@ class Problem:
     proximity_weight: float
     mode_margin_mps: float = MODE_MARGIN_MPS
     warnings: list = field(default_factory=list)
+    #: the RDE trip-dynamics requirements (:class:`~dynotools.transform.rde_targets.RdePlan`), or None
+    rde: object = None
 
     @property
     def free_index(self) -> np.ndarray:
@@ -183,8 +186,9 @@ def _finite_time(value, what) -> float:
 def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamma=None, like=None,
                   p_avg_w=None, p_max_w=None, e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None,
                   v_max_mps=None, objective="similar", start=None, reference=None,
-                  proximity_weight=None, mode_margin_mps=None) -> Problem:
-    """Check the inputs and set up the problem (targets, fixed samples, modes, bounds)."""
+                  proximity_weight=None, mode_margin_mps=None, rde=None) -> Problem:
+    """Check the inputs and set up the problem (targets, fixed samples, modes, bounds); ``rde`` an
+    :class:`~dynotools.transform.rde_targets.RdeRequest` (trip-dynamics bounds per speed bin) or None."""
     if mode_margin_mps is None:
         mode_margin_mps = MODE_MARGIN_MPS
     if not (MODE_MARGIN_MPS <= mode_margin_mps <= MAX_MODE_MARGIN_MPS):
@@ -344,6 +348,9 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         raise InputError(f"the maximum speed {upper[k] * KMH_PER_MPS:g} km/h is below the {lower[k] * KMH_PER_MPS:g} "
                          f"km/h a moving sample keeps (t = {t[k]:g} s)")
 
+    # RDE trip dynamics: each free sample keeps its speed bin (bounds tightened in place), rows in the model
+    rde_plan = None if rde is None else plan_rde(rde, cycle, v_start, fixed, lower, upper)
+
     def _trace(value, what):
         if value is None:
             return None
@@ -367,7 +374,7 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         v_guess=guess, target_modes=target_modes, fixed=fixed, inserted=inserted, kept=kept,
         lower_mps=lower, upper_mps=upper, targets=targets, inserts=insert_list, keep_windows=keep_windows,
         decel_max_mps2=decel_max_mps2, v_max_mps=v_max_mps, objective=objective,
-        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings)
+        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings, rde=rde_plan)
 
 
 def _check_road_load(vehicle: Vehicle) -> None:
