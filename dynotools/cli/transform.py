@@ -13,7 +13,9 @@ from ..cycle import KMH_PER_MPS, load_cycle
 from ..errors import InputError
 from ..fileio import atomic_write, check_distinct_paths, check_writable
 from ..measures import compute_measures
+from ..rde import BINS as RDE_BINS
 from ..transform import transform
+from ..transform.rde_targets import summary_lines as rde_summary_lines
 from ..transform.problem import MAX_MODE_MARGIN_MPS, MODE_MARGIN_MPS, REQUIREMENT_RANGE, V_MAX_RANGE_KMH
 from ..transform.segments import load_segment
 from ..vehicle import load_vehicle
@@ -87,6 +89,25 @@ def _parse_keep(text: str):
     return t0, t1
 
 
+def _parse_bin_values(option: str, texts) -> dict:
+    """{bin: value} from repeated BIN=VALUE options (the library checks the ranges)."""
+    out = {}
+    for text in texts:
+        name, sep, value = text.partition("=")
+        name = name.strip()
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if not sep or name not in RDE_BINS or number is None or not math.isfinite(number):
+            raise InputError(f"{option} {text}: expected BIN=VALUE with BIN one of {', '.join(RDE_BINS)}, "
+                             "e.g. urban=15")
+        if name in out:
+            raise InputError(f"{option}: the {name} bin is given twice")
+        out[name] = number
+    return out or None
+
+
 def _parse_change(text: str) -> float:
     match = re.fullmatch(r"\s*([+-]?\d+(?:\.\d*)?|[+-]?\.\d+)\s*%\s*", text)
     if not match:
@@ -142,6 +163,7 @@ def _summary(report: dict, out_path: str) -> str:
     lines.append(f"similarity: RMS speed error {sim['rmsse_kmh']:.2f} km/h, max |dv| {sim['max_abs_dv_kmh']:.2f} km/h, "
                  f"distance {sim['distance_change_pct']:+.2f} %, largest micro-trip peak change "
                  f"{sim['max_abs_peak_change_kmh']:.2f} km/h ({len(sim['micro_trips'])} micro-trips)")
+    lines.extend(rde_summary_lines(report))
     grade = report.get("grade")
     if grade is not None:
         lines.append(f"grade: {grade['grade_min_pct']:+.2f} .. {grade['grade_max_pct']:+.2f} %, kept attached to time "
@@ -190,6 +212,13 @@ def _summary(report: dict, out_path: str) -> str:
               help="Keep every moving sample this far from its mode boundary (the coasting speed), km/h "
                    "(default 0.0036). A larger margin, e.g. 0.5, keeps the modes and measures when the cycle "
                    "is driven with small speed errors.")
+@click.option("--va-pos95-max", "va_pos95_specs", multiple=True, metavar="BIN=M2_S3",
+              help="RDE: v*a_pos[95] of speed bin BIN (urban, rural, motorway) at most this, m^2/s^3. Repeatable.")
+@click.option("--rpa-min", "rpa_specs", multiple=True, metavar="BIN=M_S2",
+              help="RDE: relative positive acceleration of speed bin BIN at least this, m/s^2. Repeatable.")
+@click.option("--rde-dynamics", type=click.Choice(["valid"]),
+              help="'valid': the RDE trip-dynamics limits (EU 2016/646 Appendix 7a, as `measures` reports them) "
+                   "in every speed bin the cycle has. Every sample keeps its speed bin.")
 @click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
               help="Write the transformed cycle here (CSV time_s,speed_kmh). Written only on success.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False),
@@ -200,7 +229,8 @@ def _summary(report: dict, out_path: str) -> str:
 @json_option()
 def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p_avg_kw, p_max_kw, e_recup_mj,
                       e_recup_change, insert_specs, keep_specs, decel_max, v_max_kmh, objective, proximity_weight,
-                      mode_margin_kmh, out_path, report_path, plot_path, quiet, as_json):
+                      mode_margin_kmh, va_pos95_specs, rpa_specs, rde_dynamics, out_path, report_path, plot_path,
+                      quiet, as_json):
     """Transform CYCLE into an equivalent cycle (Nyberg, Frisk, Nielsen, IEEE TVT 2017).
 
     The speeds change so that the chosen measures reach their targets while every sample keeps its
@@ -213,6 +243,10 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
       dynotools transform nedc_1220 --insert p1_70_120kmh@1071 -o p1.csv --plot p1.png
       dynotools transform ftp75 --like nedc_1220 -o ftp75_as_nedc.csv
       dynotools transform nedc_1220 --e-recup-change +20% --p-max-kw 40 --p-avg-kw 4.0 -o p3.csv
+
+    RDE trip dynamics (v*a_pos[95], RPA per speed bin) are bounded by rows that are sufficient for the
+    percentile and the ratio, every sample keeping its speed bin (docs/method.md); the written file is
+    checked with the code of `measures` and the report gives the achieved values per bin (`rde`).
 
     Exit codes: 0 success, 2 bad input, 3 infeasible requirement or solver failure (no file written).
     """
@@ -234,6 +268,8 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
     like = load_cycle(like_spec) if like_spec is not None else None
     inserts = [_parse_insert(text) for text in insert_specs]
     keep = [_parse_keep(text) for text in keep_specs]
+    va_pos95_max = _parse_bin_values("--va-pos95-max", va_pos95_specs)
+    rpa_min = _parse_bin_values("--rpa-min", rpa_specs)
     e_recup_j = None if e_recup_mj is None else e_recup_mj * 1e6
     if e_recup_change is not None:
         e_recup_j = compute_measures(cycle, vehicle).e_recup_j * _parse_change(e_recup_change)
@@ -243,7 +279,8 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max,
         v_max_mps=None if v_max_kmh is None else v_max_kmh / 3.6, objective=objective,
         proximity_weight=proximity_weight,
-        mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet))
+        mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet),
+        va_pos95_max_m2ps3=va_pos95_max, rpa_min_mps2=rpa_min, rde_valid=rde_dynamics == "valid")
     for warning in result.warnings:
         click.echo(f"dynotools: warning: {warning}", err=True)
     with atomic_write(out_path) as handle:

@@ -398,13 +398,19 @@ def _keep_bins(cycle, bins, fixed, lower, upper) -> None:
                              f"{lower[i] * KMH_PER_MPS:.6g} km/h, but its bound is {upper[i] * KMH_PER_MPS:.6g} km/h")
 
 
+def unbounded_count(m: int) -> int:
+    """K = M - ceil(0.95 M): of M accelerating samples, at most K may lie above a bound L while the
+    v*a_pos[95] of :func:`dynotools.rde.percentile_95` stays <= L (its position 0.95 M is interpolated
+    between the samples floor and floor + 1, or is exactly sample 0.95 M)."""
+    return int(m) - (95 * int(m) + 99) // 100
+
+
 def _unbounded_samples(target: BinTarget, va, fixed) -> np.ndarray:
     """T: the K = M - ceil(0.95 M) samples of P left out of the v*a rows, those whose v*a the fixed
     samples alone put above the bound first, then the largest source v*a."""
     if target.va_max_m2ps3 is None:
         return np.zeros(0, dtype=np.int64)
-    m = target.positive.size
-    k = m - (95 * m + 99) // 100
+    k = unbounded_count(target.positive.size)
     p = target.positive
     constant = fixed[p - 1] & fixed[p] & fixed[p + 1]
     over = constant & (va[p] > target.va_max_m2ps3 - VA_MARGIN_M2PS3)
@@ -464,3 +470,22 @@ def _rows_jacobian(centers, entries, n):
     order = np.lexsort((r, c))  # column-major, rows ascending within a column
     colind = np.concatenate(([0], np.cumsum(np.bincount(c, minlength=n))))
     return ca.MX(ca.Sparsity(rows, n, colind.tolist(), r[order].tolist()), values[order.tolist()])
+
+
+def summary_lines(report: dict) -> list:
+    """Text lines of a transform report's RDE section (none when no RDE requirement was asked):
+    per constrained bin the source's and the achieved v*a_pos[95], RPA and mean speed with the limits."""
+    if "rde_targets" not in report:
+        return []
+    lines = []
+    for name in report["rde_targets"]:
+        before, after = report["rde_original"][name], report["rde"][name]
+        checks = report["checks"]
+        va_check, rpa_check = checks.get(f"rde_{name}_va_pos95"), checks.get(f"rde_{name}_rpa")
+        va_limit = "" if va_check is None else f" (<= {va_check['limit']:.4g})"
+        rpa_limit = "" if rpa_check is None else f" (>= {rpa_check['limit']:.4g})"
+        lines.append(f"RDE {name}: v*a_pos[95] {_fmt(before['va_pos95_m2ps3'])} -> {_fmt(after['va_pos95_m2ps3'])}"
+                     f"{va_limit} m^2/s^3, RPA {_fmt(before['rpa_mps2'])} -> {_fmt(after['rpa_mps2'])}{rpa_limit} m/s^2, "
+                     f"mean speed {before['mean_speed_kmh']:.2f} -> {after['mean_speed_kmh']:.2f} km/h, "
+                     f"{after['positive_samples']} accelerating samples (valid trip: >= {rde.MIN_POSITIVE_SAMPLES})")
+    return lines
