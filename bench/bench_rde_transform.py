@@ -1,8 +1,10 @@
 """Benchmark of RDE-constrained transformations of WLTC class 3b (goal: build + solve <= 1 s).
 
 Each case is `transform` of wltc_class3b for the paper's vehicle (modes, a_max, alpha, beta, gamma kept),
-run in one process: build + solve as the solver report gives them (median of --runs, after one warm-up
-solve that loads the IPOPT plugin), and the whole call with the check of the written cycle. The
+run in one process: build + solve as the solver report gives them (wall time, median of --runs, after one
+warm-up solve that loads the IPOPT plugin), and the whole call with the check of the written cycle, in
+wall and in process CPU time (the machine is shared: the CPU time and the 1-minute load average before
+and after each case say how much of the wall time was waiting for a core). The
 baseline is the same transform without RDE requirements, measured in the same run. The binding case
 moves v*a_pos[95] of the urban and motorway bins below the source's (11.23 -> 9, 13.86 -> 12 m^2/s^3)
 and the rural RPA above it (0.1146 -> 0.12 m/s^2) together with valid RDE dynamics.
@@ -13,6 +15,7 @@ and the rural RPA above it (0.1146 -> 0.12 m/s^2) together with valid RDE dynami
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -36,12 +39,13 @@ CASES = [
 
 
 def run_case(cycle, kwargs, runs):
-    build, solve, total = [], [], []
+    build, solve, total, cpu = [], [], [], []
     result = None
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = transform(cycle, "paper", **kwargs)
         total.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         assert result.ok, result.failures
         build.append(result.report["solver"]["build_s"])
         solve.append(result.report["solver"]["solve_s"])
@@ -51,6 +55,7 @@ def run_case(cycle, kwargs, runs):
     rpa = "" if rde is None else " / ".join(f"{rde[b]['rpa_mps2']:.4f}" for b in ("urban", "rural", "motorway"))
     return dict(build=statistics.median(build), solve=statistics.median(solve),
                 build_solve=statistics.median(b + s for b, s in zip(build, solve)), total=statistics.median(total),
+                cpu=statistics.median(cpu),
                 iterations=solver["iterations"], rows=sum(solver["constraint_blocks"].values()), va=va, rpa=rpa,
                 runs=[b + s for b, s in zip(build, solve)])
 
@@ -65,17 +70,19 @@ def main(argv=None):
     transform(load_cycle("ece15"), "paper")  # warm-up: loads the IPOPT plugin once
     rows = []
     for label, kwargs, flags in CASES:
+        load_before = os.getloadavg()[0]
         r = run_case(cycle, kwargs, runs)
+        r["load"] = f"{load_before:.1f}-{os.getloadavg()[0]:.1f}"
         rows.append((label, flags, r))
         print(f"{label}: build+solve {r['build_solve']:.3f} s (runs {', '.join(f'{x:.3f}' for x in r['runs'])})",
               file=sys.stderr)
     print(f"| date | machine | WLTC class 3b (1801 samples), paper vehicle | rows | iterations | build s | solve s | "
-          f"build + solve s (median of {runs}) | whole call s | v*a_pos[95] u/r/m m^2/s^3 | RPA u/r/m m/s^2 | goal |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          f"build + solve s (median of {runs}) | whole call s | whole call CPU s | load | v*a_pos[95] u/r/m m^2/s^3 | RPA u/r/m m/s^2 | goal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for label, flags, r in rows:
         goal = "baseline" if not flags else f"<= {GOAL_S:g} s: {'met' if r['build_solve'] <= GOAL_S else 'MISSED'}"
         print(f"| {today()} | {machine()} | {label} | {r['rows']} | {r['iterations']} | {r['build']:.3f} | "
-              f"{r['solve']:.3f} | {r['build_solve']:.3f} | {r['total']:.3f} | {r['va']} | {r['rpa']} | {goal} |")
+              f"{r['solve']:.3f} | {r['build_solve']:.3f} | {r['total']:.3f} | {r['cpu']:.3f} | {r['load']} | {r['va']} | {r['rpa']} | {goal} |")
 
 
 if __name__ == "__main__":

@@ -50,7 +50,9 @@ import casadi as ca
 import numpy as np
 
 from .. import rde
+from ..cycle import MAX_SPEED_KMH
 from ..errors import InputError, TransformError
+from ..measures import COAST_TOLERANCE_MPS, TRACTION
 from ..units import KMH_PER_MPS
 
 #: a sample's speed bound is this far inside the bin it must keep (km/h): above the 1e-6 km/h of the file
@@ -431,13 +433,20 @@ def _unbounded_samples(target: BinTarget, va, fixed) -> np.ndarray:
 
 
 def _va_rows(target: BinTarget, problem) -> np.ndarray:
-    """The bin's samples with a v*a row: interior, not in T, and not constant (all three samples fixed,
-    checked in :func:`_unbounded_samples`, or the sample itself fixed at 0)."""
+    """The bin's samples with a v*a row: interior, not in T, not constant (all three samples fixed,
+    checked in :func:`_unbounded_samples`, or the sample itself fixed at 0) and, on a flat cycle, not
+    between two intervals that do not pull: brake and coast rows keep v_k <= v_coast(v_k-1) + tol/2 <
+    v_k-1 + tol/2 there (eq. 21, the road load decelerates), so v_c a_c <= v_c tol / (2 dt), far below L."""
     fixed, v0 = problem.fixed, problem.v_start
     n = v0.size
     c = target.samples[(target.samples > 0) & (target.samples < n - 1)]
     c = np.setdiff1d(c, target.unbounded)
     constant = (fixed[c - 1] & fixed[c] & fixed[c + 1]) | (fixed[c] & (v0[c] == 0.0))
+    if not problem.cycle.has_grade:
+        modes = problem.target_modes
+        v_top = np.minimum(problem.upper_mps[c], MAX_SPEED_KMH / KMH_PER_MPS)
+        va_top = v_top * COAST_TOLERANCE_MPS / (2.0 * problem.cycle.dt_s)
+        constant |= (modes[c] != TRACTION) & (modes[c + 1] != TRACTION) & (va_top < target.va_max_m2ps3 - VA_MARGIN_M2PS3)
     return c[~constant]
 
 
