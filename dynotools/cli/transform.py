@@ -15,8 +15,8 @@ from ..fileio import atomic_write, check_distinct_paths, check_writable
 from ..measures import compute_measures
 from ..rde import BINS as RDE_BINS
 from ..transform import transform
-from ..transform.rde_targets import summary_lines as rde_summary_lines
 from ..transform.problem import MAX_MODE_MARGIN_MPS, MODE_MARGIN_MPS, REQUIREMENT_RANGE, V_MAX_RANGE_KMH
+from ..transform.rde_targets import summary_lines as rde_summary_lines
 from ..transform.segments import load_segment
 from ..vehicle import load_vehicle
 from .app import _finite, echo_json, format_table, json_option, main, vehicle_option

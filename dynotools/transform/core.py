@@ -18,9 +18,9 @@ from ..measures import IDLE, MODE_NAMES, compute_measures, operating_modes
 from ..physics import grade_force_n
 from ..vehicle import load_vehicle
 from .model import build_model
-from .rde_targets import rde_request
 from .problem import (ACCEL_CHECK_TOL_MPS2, MEASURE_TOL_PCT, Problem, accel_excess_mps2, build_problem,
                       format_ranges, time_ranges)
+from .rde_targets import rde_request
 from .solver import solve
 
 SPEED_DECIMALS = 6
