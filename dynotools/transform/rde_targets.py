@@ -21,8 +21,9 @@ the operating modes:
 - **v*a_pos[95] <= L.** The percentile of M values lies at or below the (M - K)-th smallest, with
   K = M - ceil(0.95 M) (the rank convention of :func:`dynotools.rde.percentile_95`). So: the K samples
   of P with the largest source v*a (the set T, fixed like the modes) are left free, and every other
-  sample of the bin keeps v_i a_i <= L (a bilinear row on v_i-1, v_i, v_i+1). At most K values of the
-  result exceed L, and K(M) does not fall as M' grows: the result's v*a_pos[95] is <= L. Keeping every
+  sample of the bin keeps v_i a_i <= L (a bilinear row on v_i-1, v_i, v_i+1; on a flat cycle a sample
+  between two brake or coast intervals needs none: their mode rows keep v_i a_i below v_i x 1e-4 / (2 dt)).
+  At most K values of the result exceed L, and K(M) does not fall as M' grows: the result's v*a_pos[95] is <= L. Keeping every
   sample of the bin under L (no T) would be sufficient as well, but bounds the largest v*a, not the
   95th percentile.
 - **RPA >= R.** RPA is a ratio of sums over the bin. With the bins fixed the denominator is the bin's
