@@ -239,7 +239,6 @@ def measure_rows(problem: Problem, v) -> list:
         (sum_{k>=1} w_k (v_k^2 - v_{k-1}^2)/2 - gamma* dt sum v) / (gamma* dt S0) = 0
                                                                    grad ((w_k - w_{k+1}) v_k - gamma* dt)/(...)
     """
-    n = problem.cycle.n
     dt = problem.cycle.dt_s
     w = (problem.target_modes == TRACTION).astype(float)
     s0 = float(np.sum(problem.v_start))
