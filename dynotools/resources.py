@@ -1,4 +1,4 @@
-"""Where the shipped data lives: cycles, segments, DBC, FMU sources, vehicles.
+"""Where the shipped data lives: cycles, segments, procedures, DBC, FMU sources, vehicles.
 
 Installed, they are data packages inside ``dynotools/data/``; in a source checkout (editable install
 or running from the tree) they are the top-level folders ``cycles/``, ``dbc/`` and ``fmus/``.
@@ -27,6 +27,11 @@ def cycles_dir() -> Path:
 def segments_dir() -> Path:
     """Folder of the shipped speed segments (for ``transform --insert``)."""
     return cycles_dir() / "segments"
+
+
+def procedures_dir() -> Path:
+    """Folder of the shipped procedure files (TOML: cycles and soaks in order)."""
+    return cycles_dir() / "procedures"
 
 
 def dbc_dir() -> Path:

@@ -332,10 +332,14 @@ def run_replay(bus, protocol, cycle, options: ReplayOptions | None = None, recor
     """
     options = options or ReplayOptions()
     options.validate()
-    recorder = recorder or _NullRecorder()
-    stop = stop or StopRequest()
-    state = state or ReplayState()
-    replay = _Replay(bus, protocol, cycle, options, recorder, stop, state)
+    return execute(_Replay(bus, protocol, cycle, options, recorder or _NullRecorder(), stop or StopRequest(),
+                           state or ReplayState()))
+
+
+def execute(replay) -> ReplayResult:
+    """Run a prepared replay (a ``_Replay`` or one of its kind, such as a procedure's step driver) with
+    the process set up for it: GIL switch interval, collector frozen, priority if asked for."""
+    options = replay.options
     previous_switch = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     restore_priority = _raise_priority(replay) if options.realtime else None
@@ -468,6 +472,8 @@ class _Replay:
         self.skipped = 0
         self.n_run = 0                    # frames of the run phase so far
         self.ramp_decel_mps2 = options.ramp_decel_mps2   # of the ramp-down under way
+        # the span of the cycle the run phase drives, s of cycle time (a procedure drives its parts in turn)
+        self.run_start_s, self.run_end_s = 0.0, self.profile.duration_s
         self.state.duration_s = self.profile.duration_s
         self.sender = make_sender(options.sender, self)
 
@@ -634,11 +640,11 @@ class _Replay:
 
         The cycle advances per frame sent; the last sample itself is always sent.
         """
-        t_cycle = n_run * self.period_s * self.options.speedup
-        if t_cycle > self.profile.duration_s + 1e-9:
-            if last_cycle_time_s >= self.profile.duration_s - 1e-9:
+        t_cycle = self.run_start_s + n_run * self.period_s * self.options.speedup
+        if t_cycle > self.run_end_s + 1e-9:
+            if last_cycle_time_s >= self.run_end_s - 1e-9:
                 return None
-            t_cycle = self.profile.duration_s
+            t_cycle = self.run_end_s
         return t_cycle
 
     def _ramp_step(self, speed_mps, decel_mps2):
@@ -765,7 +771,6 @@ class _Replay:
         """The cycle, frame by frame; returns (k, abort or None)."""
         opts = self.options
         self.state.phase = "run"
-        self._event(rec.INFO, "run: dyno answered, cycle starts")
         self.n_run = 0
         while True:
             # the cycle advances per frame sent, not per slot: after a stall (skipped slots) the
@@ -784,6 +789,10 @@ class _Replay:
             self.state.cycle_time_s = t_cycle
             speed, accel = self.profile.at(t_cycle)
             k = self._send(k, speed, accel, RunMode.RUN)
+
+    def _drive(self, k):
+        """What the run phase drives after standby: the cycle; returns (k, abort or None)."""
+        return self._run_cycle(k)
 
     def _ramp_down(self, k, aborted: bool):
         """From the last sent speed to 0; a second stop request makes it steeper, a third ends it."""
@@ -822,7 +831,8 @@ class _Replay:
                     self.t0)
         k, abort = self._standby(0)
         if abort is None:
-            k, abort = self._run_cycle(k)
+            self._event(rec.INFO, "run: dyno answered, cycle starts")
+            k, abort = self._drive(k)
         if abort is not None:
             self._event(rec.ERROR, f"abort: {abort[0]}; ramping down from {self.target[0] * KMH_PER_MPS:.1f} "
                                    f"km/h at {opts.ramp_decel_mps2:g} m/s^2")

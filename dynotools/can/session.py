@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import dataclasses
 import platform
+from pathlib import Path
 
 from .. import __version__
 from ..cycle import format_cycle_csv
 from ..errors import InputError, LogWriteError
 from ..runs import CYCLE_ATTACHMENT, INFO, Recorder
+from ..runs.schema import PROCEDURE_ATTACHMENT
 from ..units import KMH_PER_MPS
+from .procedure import run_procedure
 from .replay import ReplayOptions, ReplayState, StopRequest, run_replay
 
 
@@ -42,7 +45,7 @@ def check_cycle_fits(cycle, protocol) -> None:
 def replay_cycle(bus, protocol, cycle, options: ReplayOptions | None = None, log_path=None,
                  vehicle_name: str | None = None, live=None, extra_metadata: dict | None = None,
                  stop: StopRequest | None = None, state: ReplayState | None = None, overwrite: bool = False,
-                 sinks=()):
+                 sinks=(), procedure=None):
     """Replay ``cycle`` on ``bus``, logging to ``log_path`` (a path or a list of paths, each written by the
     writer of its suffix, see :class:`dynotools.runs.Recorder`; optional), to ``live`` (a
     :class:`dynotools.can.live.LiveView`, optional) and to the further recorder ``sinks`` (such as
@@ -52,7 +55,14 @@ def replay_cycle(bus, protocol, cycle, options: ReplayOptions | None = None, log
     event); the abort's exception is raised afterwards. An existing log file is replaced only with
     ``overwrite``. A log that could not be written is a :class:`LogWriteError` (exit 8). Returns the
     :class:`~dynotools.can.replay.ReplayResult`.
+
+    ``procedure``: a :class:`dynotools.procedures.sequence.Procedure` to run instead of one cycle
+    (:func:`dynotools.can.procedure.run_procedure`; ``cycle`` None or its drive trace): the log's
+    target cycle is then the drive trace, its metadata ``procedure`` the steps
+    (:meth:`~dynotools.procedures.sequence.Procedure.as_dict`), and the procedure file is attached.
     """
+    if procedure is not None:
+        cycle = procedure.drive_trace()
     options = options or ReplayOptions()
     if options.rate_hz is None:     # the protocol's own period; the log records the rate actually used
         options = dataclasses.replace(options, rate_hz=1.0 / protocol.setpoint_period_s)
@@ -74,13 +84,19 @@ def replay_cycle(bus, protocol, cycle, options: ReplayOptions | None = None, log
     }
     metadata.update(extra_metadata or {})
     attachments = [(CYCLE_ATTACHMENT, "text/csv", format_cycle_csv(cycle).encode()), *protocol.attachments()]
+    if procedure is not None:
+        metadata["procedure"] = procedure.as_dict()
+        attachments.append((PROCEDURE_ATTACHMENT, "application/toml", Path(procedure.source).read_bytes()))
     sinks = [sink for sink in (live, *sinks) if sink is not None]
     recorder = (Recorder(log_path, metadata, attachments, sinks=sinks, overwrite=overwrite)
                 if (log_path or sinks) else None)
     result, failed = None, False
     try:
         try:
-            result = run_replay(bus, protocol, cycle, options, recorder=recorder, stop=stop, state=state)
+            if procedure is not None:
+                result = run_procedure(bus, protocol, procedure, options, recorder=recorder, stop=stop, state=state)
+            else:
+                result = run_replay(bus, protocol, cycle, options, recorder=recorder, stop=stop, state=state)
         except Exception as err:
             failed = True
             result = getattr(err, "result", None)

@@ -14,8 +14,8 @@ from mcap.opcode import Opcode
 from mcap.stream_reader import get_chunk_data_stream
 
 from ..errors import InputError
-from .schema import (EVENTS_TOPIC, FEEDBACK_TOPIC, FRAMES_TOPIC, METADATA_NAME, SETPOINT_TOPIC,
-                     SUMMARY_METADATA_NAME, TOPIC_SCHEMAS, decode_values)
+from .schema import (EVENTS_TOPIC, FEEDBACK_TOPIC, FRAMES_TOPIC, METADATA_NAME, PROCEDURE_EVENTS_TOPIC,
+                     SETPOINT_TOPIC, SUMMARY_METADATA_NAME, TOPIC_SCHEMAS, decode_values)
 
 @dataclass
 class RunLog:
@@ -35,6 +35,7 @@ class RunLog:
     setpoints: list = field(default_factory=list)
     feedback: list = field(default_factory=list)
     events: list = field(default_factory=list)
+    procedure_events: list = field(default_factory=list)   # a procedure's boundaries (/procedure/events)
     frames: dict = field(default_factory=lambda: {"tx": 0, "rx": 0})
     frame_ids: dict = field(default_factory=dict)     # (direction, id, extended) -> frames
     schemas: dict = field(default_factory=dict)
@@ -114,6 +115,7 @@ def read_run(path, sink=None, topics=None) -> RunLog:
     run.setpoints.sort(key=lambda item: item[0])
     run.feedback.sort(key=lambda item: item[0])
     run.events.sort(key=lambda item: item[0])
+    run.procedure_events.sort(key=lambda item: item[0])
     return run
 
 
@@ -265,7 +267,8 @@ def _count_frames(run, payloads) -> None:
 
 def _collect(run):
     """The sink of :func:`read_run` that keeps the messages in the :class:`RunLog`."""
-    lists = {SETPOINT_TOPIC: run.setpoints, FEEDBACK_TOPIC: run.feedback, EVENTS_TOPIC: run.events}
+    lists = {SETPOINT_TOPIC: run.setpoints, FEEDBACK_TOPIC: run.feedback, EVENTS_TOPIC: run.events,
+             PROCEDURE_EVENTS_TOPIC: run.procedure_events}
 
     def sink(topic, times, payloads):
         if topic == FRAMES_TOPIC:

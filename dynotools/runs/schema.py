@@ -10,10 +10,16 @@ Topics (JSON messages, one JSON schema per channel, ``log_time`` in ns since the
                   ``target_speed_kmh`` and ``speed_error_kmh`` (measured - target)
 /can/frames       every frame sent and received: ``direction``, ``id``, ``dlc``, ``data`` (base64)
 /events           start, abort, watchdog, ramp-down, rejected frames: ``foxglove.Log``
+/procedure/events a procedure's boundaries (only in the log of a procedure): the start and end of each
+                  step (drive or soak) and of each phase of a drive, ``event``, ``step``, ``kind``,
+                  ``name``, ``cycle_time_s``, ``run_mode``, durations of real and of procedure time
 ================  ===================================================================================
 
-Metadata ``dynotools``: tool version, cycle, vehicle, options (JSON); ``dynotools.summary`` at the end
-of a run. Attachments: the target cycle CSV and the DBC.
+``phase`` (setpoints, feedback): the replay's phase, ``soak`` during a procedure's soak.
+
+Metadata ``dynotools``: tool version, cycle, vehicle, options (JSON), in a procedure's log also
+``procedure`` (its steps); ``dynotools.summary`` at the end of a run. Attachments: the target cycle CSV
+(a procedure's drive trace) and the DBC, in a procedure's log also ``procedure.toml``.
 """
 
 from __future__ import annotations
@@ -25,10 +31,13 @@ SETPOINT_TOPIC = "/dyno/setpoint"
 FEEDBACK_TOPIC = "/dyno/feedback"
 FRAMES_TOPIC = "/can/frames"
 EVENTS_TOPIC = "/events"
+PROCEDURE_EVENTS_TOPIC = "/procedure/events"
 
 METADATA_NAME = "dynotools"
 SUMMARY_METADATA_NAME = "dynotools.summary"
 CYCLE_ATTACHMENT = "target_cycle.csv"
+#: the procedure file of a procedure's run (its target cycle is the procedure's drive trace)
+PROCEDURE_ATTACHMENT = "procedure.toml"
 DBC_ATTACHMENT = "dynotools.dbc"
 
 DEFAULT_CHUNK_SIZE = 64 * 1024
@@ -37,6 +46,10 @@ DEFAULT_FLUSH_INTERVAL_S = 0.5
 
 # foxglove.LogLevel
 DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
+
+
+#: the phases of a replay, as the setpoint and feedback messages name them
+REPLAY_PHASES = ["standby", "run", "ramp-down", "soak", "stop"]
 
 
 def _number(description):
@@ -55,7 +68,7 @@ SETPOINT_SCHEMA = {
         "grade_pct": _number("road grade at the setpoint, % (graded cycles only)"),
         "run_mode": {"type": "integer", "description": "0 stop, 1 standby, 2 run, 3 ramp-down"},
         "run_mode_name": {"type": "string"},
-        "phase": {"type": "string", "enum": ["standby", "run", "ramp-down", "stop"]},
+        "phase": {"type": "string", "enum": REPLAY_PHASES},
         "counter": {"type": "integer", "description": "alive counter 0..15"},
         "scheduled_s": _number("scheduled send time, s since the run started"),
         "sent_s": _number("actual send time, s since the run started"),
@@ -81,7 +94,7 @@ FEEDBACK_SCHEMA = {
         "target_speed_kmh": _number("target speed when the frame arrived, km/h"),
         "speed_error_kmh": _number("measured - target speed, km/h"),
         "received_s": _number("reception time, s since the run started"),
-        "phase": {"type": "string", "enum": ["standby", "run", "ramp-down", "stop"]},
+        "phase": {"type": "string", "enum": REPLAY_PHASES},
     },
 }
 
@@ -121,11 +134,35 @@ LOG_SCHEMA = {
     },
 }
 
+PROCEDURE_EVENT_SCHEMA = {
+    "title": "dynotools.ProcedureEvent",
+    "description": "A boundary of a test procedure: a step (drive or soak) or a phase of a drive starts or ends",
+    "type": "object",
+    "properties": {
+        "event": {"type": "string", "enum": ["procedure_start", "step_start", "phase_start", "step_end",
+                                             "procedure_end"]},
+        "procedure": {"type": "string", "description": "the procedure's name"},
+        "step": {"type": "integer", "description": "the step's number in the procedure, from 1"},
+        "kind": {"type": "string", "enum": ["drive", "soak"]},
+        "name": {"type": "string", "description": "the step's name"},
+        "phase": {"type": "string", "description": "phase_start: the phase of the cycle that starts"},
+        "outcome": {"type": "string", "enum": ["completed", "aborted"], "description": "step_end, procedure_end"},
+        "cycle_time_s": _number("cycle time of the setpoints (the procedure's drive trace), s"),
+        "run_mode": {"type": "string", "description": "soak: the run mode sent during the soak"},
+        "planned_s": _number("the step's duration in the procedure, s of procedure time"),
+        "elapsed_real_s": _number("step_end: how long the step took, s of real time"),
+        "elapsed_s": _number("step_end: the same in procedure time (real time x speedup), s"),
+        "speedup": _number("procedure seconds per real second"),
+        "t_s": _number("s since the run started (real time)"),
+    },
+}
+
 TOPIC_SCHEMAS = {
     SETPOINT_TOPIC: SETPOINT_SCHEMA,
     FEEDBACK_TOPIC: FEEDBACK_SCHEMA,
     FRAMES_TOPIC: FRAME_SCHEMA,
     EVENTS_TOPIC: LOG_SCHEMA,
+    PROCEDURE_EVENTS_TOPIC: PROCEDURE_EVENT_SCHEMA,
 }
 
 
