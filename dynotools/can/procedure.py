@@ -67,7 +67,7 @@ class _ProcedureReplay(_Replay):
         self.run_start_s, self.run_end_s = step.trace_start_s, step.trace_end_s
         t = step.cycle.time_s - step.cycle.t0_s
         self.boundaries = [(step.trace_start_s + float(t[max(p.first - 1, 0)]), p.name)
-                           for p in step.cycle.phases]
+                           for p in step.cycle.phases] if step.cycle_phases else []
         k, abort = self._run_cycle(k)
         if abort is None and self.target[0] > 0:
             k, _ = self._ramp_down(k, aborted=False)

@@ -241,13 +241,14 @@ def _supervision_options(func):
 
 
 @main.command("replay")
-@click.argument("cycle")
+@click.argument("cycle", metavar="CYCLE|PROCEDURE")
 @_bus_options
 @_profile_options
 @click.option("--rate-hz", type=float, default=None,
               help="Setpoint rate, Hz. Default: the profile's setpoint period (dynotools: 100 Hz).")
 @click.option("--speedup", type=float, default=1.0, show_default=True,
-              help="Cycle seconds per real second (the dyno or dyno-sim must use the same).")
+              help="Cycle seconds per real second (the dyno or dyno-sim must use the same). A procedure's "
+                   "soaks scale too: a 600 s soak at --speedup 10 lasts 60 s.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False), multiple=True,
               help="Write the run to this file, the format picked by its suffix: .mcap (setpoints, feedback, "
                    "frames, events; crash-safe), .mf4, .csv, .blf, .asc, .trc, .log (candump). Repeat for several.")
@@ -282,7 +283,7 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
                    ramp_decel_mps2, connect_timeout_s, abort_speed_error_kmh, abort_after_s, overspeed_margin_kmh,
                    abort_reject_share, vehicle_spec, live, live_port, live_host, driver_aid, no_progress, realtime,
                    sender, as_json):
-    """Replay CYCLE to a dyno over CAN.
+    """Replay CYCLE, or the steps of a PROCEDURE, to a dyno over CAN.
 
     Sends the profile's setpoint message (target speed and acceleration interpolated from the cycle,
     cycle time, run mode, alive counter, checksum) at --rate-hz on an absolute schedule, starting once
@@ -307,6 +308,13 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
         dynotools replay nedc -i socketcan -c vcan0 --log run.mcap
 
     With your dyno's DBC: dynotools replay wltc_class3b -i pcan -c PCAN_USBBUS1 -b 500000 --profile my_dyno.toml
+
+    A PROCEDURE (a .toml file, or a shipped one: ftp75_lab, wltp_class3b; see `dynotools procedure
+    show`) is driven step by step in one run and one log: each drive as above (the setpoints carry the
+    procedure's drive trace as cycle time), each soak at setpoint 0 km/h in its run mode (standby: key
+    off; or stop) for its duration, divided by --speedup, with the feedback still watched. The steps
+    and the phases of each drive start and end as events on /procedure/events; `compare` rates each
+    drive. A soak in run mode stop ends a `dyno-sim --once`.
     """
     from ..can import ReplayOptions, SupervisionLimits, open_bus, ramp_down_on_signals
     from ..runs.writers import writer_for
@@ -314,6 +322,7 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     from ..can.replay import ReplayState, StopRequest
     from ..can.session import check_cycle_fits, replay_cycle
     from ..cycle import load_cycle
+    from ..procedures.sequence import is_procedure_spec, load_procedure
     from ..vehicle import load_vehicle
 
     for name, value in (("--speedup", speedup), ("--feedback-timeout-s", feedback_timeout_s),
@@ -330,7 +339,8 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
         raise InputError(f"--sender bcm: needs --interface socketcan (the Linux kernel's broadcast manager), "
                          f"got {bus['interface']}")
     _warn_speedup(bus, speedup)
-    target = load_cycle(cycle)
+    procedure = load_procedure(cycle) if is_procedure_spec(cycle) else None
+    target = procedure.drive_trace() if procedure is not None else load_cycle(cycle)
     if vehicle_spec:
         load_vehicle(vehicle_spec)  # fail now, not after the run
     protocol = _load_protocol(profile_spec, dbc_path)
@@ -359,7 +369,7 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
                                       vehicle_name=vehicle_spec, live=view, stop=stop, state=state,
                                       extra_metadata={"interface": bus["interface"], "channel": bus.get("channel"),
                                                       "bus": {k: str(v) for k, v in bus.items()}},
-                                      overwrite=overwrite, sinks=[aid])
+                                      overwrite=overwrite, sinks=[aid], procedure=procedure)
             except ReplayAborted as err:
                 failure = err
                 result = getattr(err, "result", None)

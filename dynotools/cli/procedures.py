@@ -62,3 +62,61 @@ def _summary_lines(r) -> list:
         f"duration {r.cycle.duration_s:g} s, distance {r.distance_m / 1000.0:.4f} km "
         f"(base cycle {r.base_distance_m / 1000.0:.4f} km)",
     ]
+
+
+@main.group("procedure")
+def procedure_group():
+    """Test procedures: cycles, phases of cycles and soaks in the order a lab drives them (`replay
+    PROCEDURE` runs one). Shipped: ftp75_lab (40 CFR 86.137), wltp_class3b (UN GTR No. 15, Annex 6)."""
+
+
+@procedure_group.command("show")
+@click.argument("procedure", metavar="FILE|NAME")
+@json_option()
+def procedure_show_command(procedure, as_json):
+    """The steps of a procedure (a TOML file or a shipped name): each drive's cycle, phases, duration,
+    distance and place in the drive trace, each soak's duration, run mode and limits; the totals.
+
+    A bad file exits 2 with one line naming the file, the key and what is wrong. The durations are
+    the procedure's; `replay --speedup` divides drives and soaks alike.
+    """
+    from ..procedures.sequence import load_procedure
+
+    proc = load_procedure(procedure)
+    if as_json:
+        echo_json(proc.as_dict())
+        return
+    for line in _procedure_lines(proc):
+        click.echo(line)
+
+
+def _procedure_lines(proc) -> list:
+    lines = [f"procedure {proc.name}: {proc.source}"]
+    lines += [f"  {text}" for text in (proc.description, f"rule: {proc.rule}" if proc.rule else "") if text]
+    for step in proc.steps:
+        if step.kind == "soak":
+            limits = "" if step.min_s is None and step.max_s is None else (
+                f", limits {_opt(step.min_s)}..{_opt(step.max_s)} s")
+            lines.append(f"  {step.index}. soak  {step.name!r}: {step.duration_s:g} s ({_hms(step.duration_s)}), "
+                         f"setpoint 0 km/h, run mode {step.run_mode}{limits}")
+        else:
+            d = step.as_dict()
+            part = "phases " + "+".join(step.phases) if step.phases else "whole cycle" + (
+                f" ({', '.join(step.cycle_phases)})" if step.cycle_phases else "")
+            lines.append(f"  {step.index}. drive {step.name!r}: {d['cycle']}, {part}, "
+                         f"{step.duration_s:g} s, {d['distance_m'] / 1000.0:.3f} km, max {d['max_speed_kmh']:.1f} km/h, "
+                         f"drive trace {step.trace_start_s:g}-{step.trace_end_s:g} s")
+        if step.note:
+            lines.append(f"       {step.note}")
+    total = proc.drive_s + proc.soak_s
+    lines.append(f"  total {total:g} s ({_hms(total)}): driving {proc.drive_s:g} s, soaking {proc.soak_s:g} s")
+    return lines
+
+
+def _opt(value) -> str:
+    return "-" if value is None else f"{value:g}"
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"

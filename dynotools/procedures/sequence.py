@@ -42,6 +42,7 @@ Annex 6: the preconditioning WLTC, a soak of 6 to 36 h, the type 1 test WLTC).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,6 +75,7 @@ STANDSTILL_KMH = 1e-6
 class DriveStep:
     """Drive ``cycle`` (the part of the cycle ``source`` that ``phases`` name, re-timed from 0 s).
 
+    ``cycle_phases``: the names of the cycle's phases in the part (empty for a cycle without phases);
     ``trace_start_s``/``trace_end_s``: where the part lies in the procedure's drive trace, s;
     ``first_sample``/``last_sample``: its samples there (both included).
     """
@@ -84,6 +86,7 @@ class DriveStep:
     source: str
     phases: tuple = ()
     note: str = ""
+    cycle_phases: tuple = ()
     first_sample: int = 0
     last_sample: int = 0
     trace_start_s: float = 0.0
@@ -97,7 +100,7 @@ class DriveStep:
 
     def as_dict(self) -> dict:
         return {"index": self.index, "kind": self.kind, "name": self.name, "cycle": self.source,
-                "phases": list(self.phases) or [p.name for p in self.cycle.phases], "whole_cycle": not self.phases,
+                "phases": list(self.cycle_phases), "whole_cycle": not self.phases,
                 "duration_s": self.duration_s, "distance_m": _distance_m(self.cycle),
                 "max_speed_kmh": float(self.cycle.speed_mps.max() * KMH_PER_MPS),
                 "first_sample": self.first_sample, "last_sample": self.last_sample,
@@ -229,8 +232,8 @@ def procedure_from_dict(data: dict, path) -> Procedure:
     for step in steps:
         if step.kind == "drive":
             last = first + step.cycle.n - 1
-            step = DriveStep(step.index, step.name, step.cycle, step.source, step.phases, step.note, first, last,
-                             first * trace.dt_s, last * trace.dt_s)
+            step = dataclasses.replace(step, first_sample=first, last_sample=last, trace_start_s=first * trace.dt_s,
+                                       trace_end_s=last * trace.dt_s)
             first = last + 1
         placed.append(step)
     return Procedure(name, str(path), tuple(placed), _text(data, "description", path, ""),
@@ -314,10 +317,12 @@ def _drive_step(index, table, path, where):
     if part.speed_mps[0] * KMH_PER_MPS > STANDSTILL_KMH:
         raise InputError(f"{path}: {where}phases: the part starts at {part.speed_kmh[0]:.1f} km/h; a drive "
                          "starts at standstill")
+    own = tuple(p.name for p in part.phases)
     labels = part.phase_labels if part.phase_labels is not None else (name,) * part.n
     part = Cycle(name, part.speed_mps, part.dt_s, 0.0, cycle.source, grade_profile=part.grade_profile,
                  phase_labels=labels)
-    return DriveStep(index, name, part, str(table["drive"]), tuple(phases), _text(table, "note", path, where))
+    return DriveStep(index, name, part, str(table["drive"]), tuple(phases), _text(table, "note", path, where),
+                     cycle_phases=own)
 
 
 def cut_phases(cycle: Cycle, names, where: str) -> Cycle:

@@ -5,6 +5,9 @@ the run phase against the cycle time at which it arrived, interpolated onto the 
 aborted run is compared over the part of the cycle it reached. Drive quality (SAE J2951 ratings,
 tolerance bands, achieved measures) comes from :func:`dynotools.drivequality.assess`, the same as
 ``dynotools simulate``.
+
+A procedure's log (:mod:`dynotools.can.procedure`) has the procedure's drive trace as its target: it is
+rated whole, and each drive on its own (:func:`procedure_steps`), each soak with its timing.
 """
 
 from __future__ import annotations
@@ -71,9 +74,81 @@ def _first_samples(cycle, n):
     """The first ``n`` samples of ``cycle``, with their grade and phases."""
     if n >= cycle.n:
         return cycle
-    return Cycle(cycle.name, cycle.speed_mps[:n], cycle.dt_s, cycle.t0_s, cycle.source,
-                 grade_profile=None if cycle.grade_profile is None else cycle.grade_profile[:n],
-                 phase_labels=None if cycle.phase_labels is None else cycle.phase_labels[:n])
+    return _samples(cycle, 0, n)
+
+
+def _samples(cycle, first, stop, name=None, t0_s=None):
+    """Samples ``first`` up to ``stop`` (excluded) of ``cycle``, with their grade and phases."""
+    return Cycle(name or cycle.name, cycle.speed_mps[first:stop], cycle.dt_s,
+                 cycle.t0_s + first * cycle.dt_s if t0_s is None else t0_s, cycle.source,
+                 grade_profile=None if cycle.grade_profile is None else cycle.grade_profile[first:stop],
+                 phase_labels=None if cycle.phase_labels is None else cycle.phase_labels[first:stop])
+
+
+def procedure_steps(run, target, driven, vehicle) -> list | None:
+    """Per step of a procedure's log (its metadata ``procedure``), None for a cycle's log.
+
+    A drive is rated on its own: its samples of the drive trace, target and driven, through
+    :func:`dynotools.drivequality.assess` (J2951, bands, measures, verdict, and per phase if its cycle
+    has phases); a drive the run did not reach at least 3 samples into has ``drive_quality`` None. A soak
+    reports its run mode, its planned and its timed duration (``elapsed_s``, procedure time, from its
+    ``step_end`` event on /procedure/events) and whether that is within its ``min_s``/``max_s``.
+    ``outcome``: completed, aborted or not reached.
+    """
+    from ..drivequality import assess
+
+    procedure = run.info.get("procedure")
+    if not isinstance(procedure, dict):
+        return None
+    ends = {m.get("step"): m for _, m in run.procedure_events if m.get("event") == "step_end"}
+    out = []
+    for step in procedure.get("steps", []):
+        end = ends.get(step.get("index"), {})
+        entry = {"step": step.get("index"), "kind": step.get("kind"), "name": step.get("name"),
+                 "planned_s": step.get("duration_s"), "outcome": end.get("outcome", "not reached"),
+                 "elapsed_s": end.get("elapsed_s"), "elapsed_real_s": end.get("elapsed_real_s")}
+        if step.get("kind") == "soak":
+            lo, hi, got = step.get("min_s"), step.get("max_s"), end.get("elapsed_s")
+            entry.update(run_mode=step.get("run_mode"), min_s=lo, max_s=hi,
+                         within_limits=None if got is None else bool((lo is None or got >= lo - 1e-6)
+                                                                      and (hi is None or got <= hi + 1e-6)))
+        else:
+            first, stop = int(step["first_sample"]), int(step["last_sample"]) + 1
+            reached = min(stop, driven.n) if driven is not None else first
+            entry.update(cycle=step.get("cycle"), phases=step.get("phases"), whole_cycle=step.get("whole_cycle"),
+                         trace_start_s=step.get("trace_start_s"),
+                         trace_end_s=step.get("trace_end_s"), drive_quality=None)
+            if reached - first >= 3:
+                part = _samples(target, first, reached, name=step.get("name"), t0_s=0.0)
+                if len(part.phases) <= 1:     # one phase: the step itself, rated as a whole
+                    part = Cycle(part.name, part.speed_mps, part.dt_s, 0.0, part.source, grade_profile=part.grade_profile)
+                driven_part = part.with_speed(driven.speed_mps[first:reached], name=f"{part.name} (measured)",
+                                              source=driven.source)
+                entry["drive_quality"] = assess(part, driven_part, vehicle)
+        out.append(entry)
+    return out
+
+
+def _procedure_lines(steps) -> list:
+    """One block per step of a procedure: a soak's timing, a drive's ratings."""
+    from ..drivequality import format_assessment
+
+    lines = ["", "by step of the procedure:"]
+    for st in steps:
+        head = f"step {st['step']} {st['kind']} {st['name']!r}: {st['outcome']}"
+        if st["kind"] == "soak":
+            timed = "n/a" if st["elapsed_s"] is None else f"{st['elapsed_s']:.1f} s"
+            bounds = "" if st["within_limits"] is None else (" (within its limits)" if st["within_limits"]
+                                                            else " (OUTSIDE its limits)")
+            lines.append(f"{head}, run mode {st['run_mode']}, {st['planned_s']:g} s planned, {timed} timed{bounds}")
+            continue
+        part = "" if st.get("whole_cycle") else f" phases {'+'.join(st['phases'] or [])}"
+        lines.append(f"{head}, cycle {st['cycle']}{part}, {st['planned_s']:g} s")
+        if st["drive_quality"] is None:
+            lines.append("  drive quality: not reached far enough to compare")
+        else:
+            lines += ["  " + line for line in format_assessment(st["drive_quality"]).splitlines()]
+    return lines
 
 
 def require_topics(run) -> None:
@@ -150,6 +225,7 @@ def compare_run(path, vehicle=None, profile=None) -> dict:
                              int(summary.get("timing", {}).get("skipped_frames", 0) or 0))
     rejected = rejected_counts(run)
     report = assess(reached_part(target, driven), driven, vehicle) if driven is not None else None
+    steps = procedure_steps(run, target, driven, vehicle)
     protocol = run_protocol(run, profile)
     aborts = [e["message"] for _, e in run.events if e.get("message", "").startswith("abort:")]
     outcome = summary.get("outcome") or ("aborted" if aborts else "incomplete (no summary in the log)")
@@ -175,6 +251,8 @@ def compare_run(path, vehicle=None, profile=None) -> dict:
         "protocol": {"profile": protocol.name, "dbc": protocol.dbc_path.name,
                      "frames_by_message": frames_by_message(run, protocol)},
         "events": len(run.events),
+        **({"procedure": {"name": info["procedure"].get("name"), "rule": info["procedure"].get("rule"),
+                          "steps": steps}} if steps is not None else {}),
     }
 
 
@@ -196,6 +274,8 @@ def format_comparison(report: dict) -> str:
         lines += ["", format_assessment(report["drive_quality"])]
     else:
         lines += ["", "drive quality: not enough feedback in the run phase to compare"]
+    if report.get("procedure"):
+        lines += _procedure_lines(report["procedure"]["steps"])
     t = report["setpoint_timing"]
     lines += ["", f"setpoint stream: {t['frames']} frames at {1e3 / t['nominal_period_ms']:g} Hz",
               f"  period p50 {_ms(t.get('period_p50_ms'))}, p99 {_ms(t.get('period_p99_ms'))}, "
