@@ -27,6 +27,7 @@ def test_wheel_carries_data(wheel):
     for cycle in ("nedc_1220", "ftp75", "wltc_class3b", "us06"):
         assert f"dynotools/data/cycles/{cycle}.csv" in names
     assert "dynotools/data/cycles/PROVENANCE.md" in names
+    assert {"dynotools/data/cycles/procedures/ftp75_lab.toml", "dynotools/data/cycles/procedures/wltp_class3b.toml"} <= names
     assert "dynotools/data/dbc/dynotools.dbc" in names
     assert "dynotools/vehicles/paper.toml" in names
     assert any(n.startswith("dynotools/data/fmus/DriverVehicle/") and n.endswith(".xml") for n in names)
