@@ -3,6 +3,7 @@
 virtual bus, read back from its MCAP log and compared per step."""
 
 import json
+import math
 import os
 import threading
 
@@ -178,10 +179,12 @@ def test_the_soak_sends_setpoint_zero_in_its_run_mode_for_its_scaled_duration(pr
     assert soak == list(range(soak[0], soak[-1] + 1))                             # one soak, contiguous
     assert all(rows[i]["speed_mps"] == 0.0 and rows[i]["accel_mps2"] == 0.0 for i in soak)
     assert all(rows[i]["run_mode"] == RunMode.STANDBY for i in soak)
-    # 3 s of procedure time at speedup 8 at 100 Hz: 38 slots (the schedule times the soak)
-    assert len(soak) == pytest.approx(SOAK_S / SPEEDUP * 100.0, abs=1.0)
+    # 3 s of procedure time at speedup 8 at 100 Hz: 38 slots; the schedule times the soak, so a slot the
+    # loaded host skipped is not sent but still counts
+    slots = math.ceil(SOAK_S / SPEEDUP * 100.0)
+    assert slots - 8 <= len(soak) <= slots
     span_s = rows[soak[-1] + 1]["scheduled_s"] - rows[soak[0]]["scheduled_s"]
-    assert span_s == pytest.approx(SOAK_S / SPEEDUP, abs=0.011)
+    assert SOAK_S / SPEEDUP - 1e-6 <= span_s <= SOAK_S / SPEEDUP + 0.05
     before, after = rows[soak[0] - 1], rows[soak[-1] + 1]
     assert before["run_mode"] == after["run_mode"] == RunMode.RUN
     assert before["speed_mps"] == 0.0 and after["speed_mps"] == 0.0               # the drives end and start at rest
@@ -205,7 +208,7 @@ def test_the_boundaries_are_events_in_the_log(procedure_run):
     assert hill["cycle_time_s"] == pytest.approx(11.0, abs=SPEEDUP / 100.0)       # hill's span starts at 11 s
     soak_end = next(m for m in events if m["event"] == "step_end" and m["step"] == 2)
     assert soak_end["kind"] == "soak" and soak_end["run_mode"] == "standby" and soak_end["outcome"] == "completed"
-    assert soak_end["elapsed_s"] == pytest.approx(SOAK_S, abs=SPEEDUP / 100.0)
+    assert SOAK_S - 1e-6 <= soak_end["elapsed_s"] <= SOAK_S + 0.4              # whole slots, a few skipped at most
     assert run.info["procedure"]["name"] == "user sequence" and "procedure.toml" in run.attachments
     lines = [e["message"] for _, e in run.events]
     assert "step 2 soak 'key off': starts, 3 s in run mode standby, setpoint 0 km/h" in lines

@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cycle import Cycle, concatenate, load_cycle, phase_label_fault, read_text_file
+from ..cycle import MIN_SAMPLES, Cycle, concatenate, load_cycle, phase_label_fault, read_text_file
 from ..errors import InputError
 from ..resources import procedures_dir
 from ..units import KMH_PER_MPS
@@ -343,6 +343,9 @@ def cut_phases(cycle: Cycle, names, where: str) -> Cycle:
                          f"order ({', '.join(known)}); drive them as separate steps")
     first, last = phases[positions[0]].first, phases[positions[-1]].last
     start = max(first - 1, 0)
+    if last + 1 - start < MIN_SAMPLES:
+        raise InputError(f"{where}: {', '.join(names)} span {last + 1 - start} sample(s) of cycle {cycle.name!r}; "
+                         f"a drive needs at least {MIN_SAMPLES}")
     labels = list(cycle.phase_labels[start:last + 1])
     labels[0] = labels[min(1, len(labels) - 1)]
     grade = None if cycle.grade_profile is None else cycle.grade_profile[start:last + 1]
