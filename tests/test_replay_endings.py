@@ -66,7 +66,8 @@ def test_a_full_log_disk_ramps_down_and_exits_8_with_the_summary(tmp_path, small
 def test_dyno_sim_given_sigint_twice_ends_cleanly():
     sim = subprocess.Popen(dynotools("dyno-sim", "-i", "virtual", "-c", "twice", "--json"), cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)
+    assert sim.stderr.readline().startswith("dyno-sim: ")    # it listens: its signal handlers are set
+    time.sleep(0.5)
     sim.send_signal(signal.SIGINT)
     sim.send_signal(signal.SIGINT)
     out, err = sim.communicate(timeout=30)

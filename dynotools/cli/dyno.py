@@ -481,9 +481,9 @@ def dyno_sim_command(bus, profile_spec, dbc_path, vehicle_spec, fmu_path, speedu
         sim.stop(signal.Signals(signum).name)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    if not as_json:
-        click.echo(f"dyno-sim: {vehicle.name} on {bus['interface']}:{bus.get('channel')}, profile {protocol.name}, "
-                   f"speedup {speedup:g}, feedback every {sim.period_s * 1e3:g} ms", err=True)
+    # on stderr whatever the output format: it says the dyno listens (and its signal handlers are set)
+    click.echo(f"dyno-sim: {vehicle.name} on {bus['interface']}:{bus.get('channel')}, profile {protocol.name}, "
+               f"speedup {speedup:g}, feedback every {sim.period_s * 1e3:g} ms", err=True)
     try:
         result = sim.run()
     finally:
