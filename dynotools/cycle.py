@@ -585,18 +585,29 @@ def read_text_file(path: Path, what: str) -> str:
         raise CycleFileError(path, line, f"not UTF-8 text (byte 0x{data[err.start]:02x})") from None
 
 
-def load_cycle(spec, resample_dt_s: float | None = None) -> Cycle:
-    """Load a cycle from a CSV path or a built-in name.
+def load_cycle(spec, resample_dt_s: float | None = None, columns=None) -> Cycle:
+    """Load a cycle from a file or a built-in name.
 
     A path that exists wins over a built-in name; a name that is neither gives an error listing the
-    built-in names.
+    built-in names. The file's suffix and header pick the reader: MDF4 (``.mf4``, ``.mdf``) and Excel
+    (``.xlsx``) files, and CSV files whose header is not the strict one (``;`` separators, other columns,
+    units in brackets), are read by :mod:`dynotools.labfiles` (``columns``: a
+    :class:`~dynotools.labfiles.LabColumns` naming the time and speed columns, channel or sheet; default
+    the one of the active :func:`dynotools.labfiles.reading` block); a strict CSV by
+    :func:`parse_cycle_text`.
     """
     if isinstance(spec, Cycle):
         return resample(spec, resample_dt_s) if resample_dt_s else spec
     text_spec = str(spec)
     path = Path(text_spec)
     if path.exists():
+        from . import labfiles
+
+        if labfiles.is_lab_path(path) and not path.is_dir():
+            return labfiles.load_lab_cycle(path, resample_dt_s, columns)
         text = read_text_file(path, "cycle CSV")
+        if not labfiles.is_strict_csv(text, columns):
+            return labfiles.load_lab_cycle(path, resample_dt_s, columns, text=text)
         return parse_cycle_text(text, str(path), resample_dt_s)
     builtin = builtin_cycle_path(text_spec)
     if builtin is not None and path.suffix == "":
