@@ -14,6 +14,7 @@ from ..rde import BINS, trip_dynamics
 from ..resources import cycles_dir
 from ..vehicle import load_vehicle
 from .app import echo_json, format_table, json_option, main, vehicle_option
+from .cyclefiles import cycle_file_options
 
 #: measures printed by `dynotools measures`: (key, label, unit, scale from SI, format)
 MEASURE_ROWS = [
@@ -106,6 +107,7 @@ def _short(text: str, width: int = 60) -> str:
 
 
 @main.command("measures")
+@cycle_file_options
 @click.argument("cycles", nargs=-1, required=True, metavar="CYCLE [CYCLE ...]")
 @vehicle_option()
 @click.option("--resample-s", type=float, default=None, metavar="DT_S",
@@ -182,6 +184,7 @@ def _verdict(b) -> str:
 
 
 @main.command("show")
+@cycle_file_options
 @click.argument("cycle_spec", metavar="CYCLE")
 @vehicle_option()
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
@@ -202,6 +205,7 @@ def show_command(cycle_spec, vehicle_spec, plot_path, resample_s):
 
 
 @main.command("resample")
+@cycle_file_options
 @click.argument("cycle_spec", metavar="CYCLE")
 @click.option("--step-s", "step_s", type=float, required=True, metavar="DT_S",
               help="The new uniform time step, s (e.g. 1 for 1 Hz, 0.1 for 10 Hz).")

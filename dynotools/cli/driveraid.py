@@ -11,6 +11,7 @@ import click
 
 from ..errors import InputError
 from .app import json_option, main
+from .cyclefiles import cycle_file_options
 
 BAND_CHOICE = click.Choice(["wltp", "epa"])
 BAND_HELP = "Tolerance band drawn: wltp (+-2 km/h, +-1 s, UN GTR 15) or epa (+-2 mph, +-1 s, 40 CFR 86.115-78)."
@@ -69,6 +70,7 @@ def driver_aid_options(func):
 
 
 @main.command("driver-aid")
+@cycle_file_options
 @click.argument("source")
 @click.option("--speedup", type=float, default=1.0, show_default=True,
               help="Cycle seconds per real second of the rehearsal or the playback.")

@@ -16,6 +16,7 @@ import click
 from ..errors import InputError, ReplayAborted
 from ..units import KMH_PER_MPS
 from .app import echo_json, json_option, main
+from .cyclefiles import cycle_file_options
 from .driveraid import driver_aid_options
 
 BUS_HELP = ("python-can interface: socketcan, virtual (one process), udp_multicast (several processes, no "
@@ -241,6 +242,7 @@ def _supervision_options(func):
 
 
 @main.command("replay")
+@cycle_file_options
 @click.argument("cycle")
 @_bus_options
 @_profile_options
@@ -546,6 +548,7 @@ def compare_command(log, vehicle_spec, plot_path, profile_spec, as_json):
 # ------------------------------------------------------------------------------------------ demo
 
 @main.command("demo")
+@cycle_file_options
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default="recordings/demo.mcap",
               show_default=True, help="The MCAP log of the replay.")
 @click.option("--speedup", type=float, default=20.0, show_default=True, help="Replay speedup.")

@@ -12,6 +12,7 @@ from ..cycle import load_cycle, save_cycle
 from ..errors import InputError, NotFeasible
 from ..vehicle import load_vehicle
 from .app import echo_json, format_table, json_option, main, vehicle_option
+from .cyclefiles import cycle_file_options
 
 
 def _progress_printer(label: str, quiet: bool):
@@ -67,6 +68,7 @@ def fmu_path_option(fmu, quiet: bool):
 
 
 @main.command("simulate")
+@cycle_file_options
 @click.argument("cycle_spec", metavar="CYCLE")
 @vehicle_option()
 @click.option("--fmu", "fmu", type=click.Path(dir_okay=False), default=None, metavar="FILE.fmu",

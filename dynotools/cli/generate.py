@@ -17,6 +17,7 @@ from ..measures import compute_measures
 from ..pipelines.generate import transform_like
 from ..vehicle import load_vehicle
 from .app import ProgressBar, echo_json, format_table, json_option, main, vehicle_option
+from .cyclefiles import cycle_file_options
 
 #: the longest cycle `generate` makes, s
 MAX_GENERATED_DURATION_S = 86400.0
@@ -83,6 +84,7 @@ def _pct(value):
 
 
 @main.command("generate")
+@cycle_file_options
 @click.option("--from", "sources", multiple=True, required=True, metavar="FILE",
               help="Recorded drive: cycle CSV (any uniform step; time_s,speed_kmh|speed_mps|speed_mph), "
                    "replay log (.mcap: the measured dyno speed) or built-in cycle name. More files may "

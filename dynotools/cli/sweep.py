@@ -14,6 +14,7 @@ from ..pipelines.workers import check_workers, dask_executor, local_executor, us
 from ..vehicle import load_vehicle
 from .fmu import check_step_option
 from .app import ProgressBar, echo_json, format_table, main
+from .cyclefiles import cycle_file_options
 
 
 def _workers_option(workers) -> int:
@@ -34,6 +35,7 @@ def _split(values):
 
 
 @main.command("sweep")
+@cycle_file_options
 @click.option("--cycles", "cycles", multiple=True, required=True, metavar="CYCLE[,CYCLE...]",
               help="Cycles (names or CSV paths), separated by commas or the option repeated.")
 @click.option("--vehicles", "vehicles", multiple=True, required=True, metavar="VEHICLE[,VEHICLE...]",

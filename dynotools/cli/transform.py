@@ -18,6 +18,7 @@ from ..transform.problem import MAX_MODE_MARGIN_MPS, MODE_MARGIN_MPS, REQUIREMEN
 from ..transform.segments import load_segment
 from ..vehicle import load_vehicle
 from .app import _finite, echo_json, format_table, json_option, main, vehicle_option
+from .cyclefiles import cycle_file_options
 
 #: solves shorter than this show no progress lines
 PROGRESS_AFTER_S = 1.0
@@ -159,6 +160,7 @@ def _summary(report: dict, out_path: str) -> str:
 
 
 @main.command("transform")
+@cycle_file_options
 @click.argument("cycle_spec", metavar="CYCLE")
 @vehicle_option()
 @click.option("--like", "like_spec", metavar="CYCLE2",

@@ -15,6 +15,7 @@ from ..pipelines.workers import check_workers, local_executor
 from ..pipelines.variants import is_family_file, make_variants
 from ..vehicle import load_vehicle
 from .app import ProgressBar, echo_json, format_table, main, vehicle_option
+from .cyclefiles import cycle_file_options
 
 
 #: most variants of one family: the pairwise distances grow with the square of the count
@@ -22,6 +23,7 @@ MAX_VARIANTS = 1000
 
 
 @main.command("variants")
+@cycle_file_options
 @click.argument("cycle_spec", metavar="CYCLE")
 @click.option("-n", "count", type=int, required=True, help="Number of variants (1 to 1000).")
 @click.option("--seed", type=int, default=0, show_default=True,

@@ -41,6 +41,8 @@ class SweepItem:
     simulate: bool
     out_dir: str
     step_s: float = 0.01
+    #: how lab files among the cycles are read (a :class:`dynotools.labfiles.LabColumns`; None: by their header)
+    lab_columns: object = None
 
 
 def _slug(text: str) -> str:
@@ -60,6 +62,13 @@ def run_item(item: SweepItem) -> dict:
     pair's outputs (``measures.json``, ``transformed.csv`` + ``transform.json``, ``driven.csv`` +
     ``check.json``) into :func:`item_dir`. Any exception becomes ``status = "error"``.
     """
+    from ..labfiles import reading
+
+    with reading(item.lab_columns):   # the lab files are read in the worker as the caller reads them
+        return _run_item(item)
+
+
+def _run_item(item: SweepItem) -> dict:
     from ..cycle import load_cycle, save_cycle
     from ..errors import DynotoolsError
     from ..measures import compute_measures
@@ -137,7 +146,10 @@ def sweep_items(cycles, vehicles, like=None, simulate=False, out_dir="sweep", st
     if len(cycles) * len(vehicles) > MAX_PAIRS:
         raise InputError(f"{len(cycles)} cycles x {len(vehicles)} vehicles = {len(cycles) * len(vehicles)} pairs "
                          f"(at most {MAX_PAIRS} in one sweep)")
-    return [SweepItem(str(c), str(v), like, simulate, str(out_dir), step_s) for c in cycles for v in vehicles]
+    from ..labfiles import active_columns
+
+    columns = active_columns()   # the workers read the lab files the way the caller does
+    return [SweepItem(str(c), str(v), like, simulate, str(out_dir), step_s, columns) for c in cycles for v in vehicles]
 
 
 def run_sweep(items, executor: concurrent.futures.Executor, progress=None) -> list[dict]:

@@ -23,23 +23,42 @@ from .timing import setpoint_timing
 _REJECT_RE = re.compile(r"^rejected feedback frame: ([^:]+)")
 
 
-def run_traces(run):
-    """(target Cycle, driven Cycle or None, cycle time reached in s) of a :class:`RunLog`."""
-    if CYCLE_ATTACHMENT not in run.attachments:
-        cut = "" if run.truncated_at_byte is None else f" (the file is cut after byte {run.truncated_at_byte})"
-        raise InputError(f"{run.path}: no {CYCLE_ATTACHMENT} attachment{cut}: not a dynotools replay log")
-    text = run.attachments[CYCLE_ATTACHMENT].decode("utf-8")
-    name = run.info.get("cycle") or "target"
-    target = parse_cycle_text(text, f"{run.path}:{CYCLE_ATTACHMENT}", name=str(name))
+def run_traces(run, target=None):
+    """(target Cycle, driven Cycle or None, cycle time reached in s) of a :class:`RunLog`; ``target``: a
+    Cycle to rate the run against instead of the cycle attached to the log."""
+    if target is None:
+        target = attached_target(run)
     require_fields(run, FEEDBACK_TOPIC)
     # the stop phase after a cycle that ended at rest belongs to the cycle's end; after a ramp-down not
     ramped = any(m.get("phase") == "ramp-down" for _, m in run.feedback)
     phases = {"run"} if ramped else {"run", "stop"}
     rows = [(m["cycle_time_s"], m["speed_mps"]) for _, m in run.feedback if m.get("phase") in phases]
-    if len(rows) < 2:
-        return target, None, 0.0
     t = np.array([r[0] for r in rows], dtype=float)
     v = np.array([r[1] for r in rows], dtype=float)
+    driven, reached = driven_on_target(target, t, v, f"{run.path}:/dyno/feedback")
+    return target, driven, reached
+
+
+def attached_target(run):
+    """The target cycle a run's log carries (its cycle CSV attachment)."""
+    if CYCLE_ATTACHMENT not in run.attachments:
+        cut = "" if run.truncated_at_byte is None else f" (the file is cut after byte {run.truncated_at_byte})"
+        raise InputError(f"{run.path}: no {CYCLE_ATTACHMENT} attachment{cut}: not a dynotools replay log")
+    text = run.attachments[CYCLE_ATTACHMENT].decode("utf-8")
+    name = run.info.get("cycle") or "target"
+    return parse_cycle_text(text, f"{run.path}:{CYCLE_ATTACHMENT}", name=str(name))
+
+
+def driven_on_target(target, cycle_time_s, speed_mps, source: str):
+    """(driven Cycle or None, cycle time reached in s) of measured speeds at known cycle times.
+
+    The samples are sorted by cycle time (several at one cycle time: their mean) and interpolated onto
+    the target's grid up to the cycle time reached; the driven trace has the target's grade and phases
+    over that part. None when fewer than 2 samples or 3 grid points are covered.
+    """
+    t, v = np.asarray(cycle_time_s, dtype=float), np.asarray(speed_mps, dtype=float)
+    if t.size < 2:
+        return None, 0.0
     order = np.argsort(t, kind="stable")
     t, v = t[order], v[order]
     # several frames at the same cycle time: keep their mean
@@ -49,13 +68,13 @@ def run_traces(run):
     t_rel = target.time_s - target.t0_s
     n = int(np.count_nonzero(t_rel <= reached + 1e-9))
     if n < 3:
-        return target, None, reached
+        return None, reached
     grid = t_rel[:n]
     driven_v = np.interp(grid, t_unique, v_unique)
     # the driven trace ran on the target's road: its grade and phases over the part reached
     driven = _first_samples(target, n).with_speed(np.maximum(driven_v, 0.0), name=f"{target.name} (measured)",
-                                                  source=f"{run.path}:/dyno/feedback")
-    return target, driven, reached
+                                                  source=source)
+    return driven, reached
 
 
 def reached_part(target, driven):
