@@ -502,49 +502,6 @@ def _print_dyno_sim_result(result, as_json):
                f"{result.overruns} overrun(s)")
 
 
-# ------------------------------------------------------------------------------------------ compare
-
-@main.command("compare")
-@click.argument("log", type=click.Path(dir_okay=False))
-@click.option("--vehicle", "-V", "vehicle_spec", default=None, metavar="NAME|FILE",
-              help="Vehicle for the ratings (default: the one recorded in the log, else paper).")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
-              help="Write a PNG: target and measured speed, and their difference.")
-@click.option("--profile", "profile_spec", default=None, metavar="NAME|FILE",
-              help="Protocol profile to name the logged frames by (default: the profile the log carries).")
-@json_option()
-def compare_command(log, vehicle_spec, plot_path, profile_spec, as_json):
-    """Compare a replay's MCAP LOG with its target cycle.
-
-    Reports the same SAE J2951 ratings, tolerance bands and achieved measures as `simulate` (target:
-    the cycle attached to the log; driven: the measured speed of the accepted feedback), the timing of
-    the setpoint stream (period p50/p99/max, late frames, drift) and the rejected feedback frames.
-
-    The log's topics are in SI units whatever the protocol profile of the run, so a log of any profile
-    is compared the same way; the profile and DBC it carries name the logged frames.
-
-    A log without any /dyno/setpoint or /dyno/feedback message, or without its target cycle, exits 2.
-    The unfinished log of a killed replay (.NAME.*.mcap beside NAME.mcap) is read up to its last
-    flushed chunk and compared over the part of the cycle it reached.
-    """
-    from ..runs.compare import compare_run, format_comparison, run_traces
-    from ..runs import read_run
-
-    report = compare_run(log, vehicle_spec, profile=profile_spec)
-    if plot_path:
-        from ..plot import plot_replay_comparison, save_figure
-
-        target, driven, _ = run_traces(read_run(log))
-        save_figure(plot_replay_comparison(target, driven, title=f"{Path(log).name}: target and measured speed",
-                                           assessment=report["drive_quality"]), plot_path)
-    if as_json:
-        echo_json(report)
-    else:
-        click.echo(format_comparison(report))
-        if plot_path:
-            click.echo(f"plot: {plot_path}")
-
-
 # ------------------------------------------------------------------------------------------ demo
 
 @main.command("demo")

@@ -1,10 +1,14 @@
-"""Run-log commands: ``export``."""
+"""Run-log commands: ``export``, ``compare``."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
+from ..errors import InputError
 from .app import echo_json, json_option, main
+from .cyclefiles import cycle_file_options
 
 
 @main.command("export")
@@ -37,3 +41,94 @@ def export_command(log, out_path, overwrite, as_json):
     click.echo(f"{report['output']}: {report['format']}, {written}, {report['bytes']} bytes")
     for note in report["notes"]:
         click.echo(f"  note: {note}")
+
+
+@main.command("compare")
+@cycle_file_options
+@click.argument("log", metavar="LOG|RECORDING", type=click.Path(dir_okay=False))
+@click.option("--target", "target_spec", default=None, metavar="CYCLE",
+              help="Rate RECORDING, a run recorded by any system (.mf4, .blf/.asc/.trc/.log, .csv, .xlsx or "
+                   ".mcap), against CYCLE (built-in name or cycle file).")
+@click.option("--vehicle", "-V", "vehicle_spec", default=None, metavar="NAME|FILE",
+              help="Vehicle for the ratings (default: the one recorded in an MCAP log, else paper).")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Write a PNG: target and measured speed, and their difference.")
+@click.option("--profile", "profile_spec", default=None, metavar="NAME|FILE",
+              help="Protocol profile: names the logged frames of an MCAP log (default: the profile the log "
+                   "carries); decodes a CAN log with --target (default: dynotools).")
+@click.option("--dbc", "dbc_path", type=click.Path(dir_okay=False), default=None,
+              help="With --target and a CAN log: decode it with this DBC (the profile's message and signal "
+                   "names, or any DBC with --measured-speed MESSAGE.SIGNAL).")
+@click.option("--measured-speed", "measured_speed", default=None, metavar="NAME",
+              help="With --target: the recording's measured speed: an MDF channel, a CSV/sheet column or a DBC "
+                   "signal (MESSAGE.SIGNAL). Default: the only one in a speed unit, else the one named like a "
+                   "measured speed; a CAN log: the profile's feedback speed.")
+@json_option()
+def compare_command(log, target_spec, vehicle_spec, plot_path, profile_spec, dbc_path, measured_speed, as_json):
+    """Compare a replay's MCAP LOG with its target cycle, or rate a RECORDING with --target.
+
+    Reports the same SAE J2951 ratings, tolerance bands and achieved measures as `simulate` (target:
+    the cycle attached to the log; driven: the measured speed of the accepted feedback), the timing of
+    the setpoint stream (period p50/p99/max, late frames, drift) and the rejected feedback frames.
+
+    The log's topics are in SI units whatever the protocol profile of the run, so a log of any profile
+    is compared the same way; the profile and DBC it carries name the logged frames.
+
+    A log without any /dyno/setpoint or /dyno/feedback message, or without its target cycle, exits 2.
+    The unfinished log of a killed replay (.NAME.*.mcap beside NAME.mcap) is read up to its last
+    flushed chunk and compared over the part of the cycle it reached.
+
+    \b
+    With --target CYCLE, RECORDING is a run from any system, rated against CYCLE with the same drive
+    quality report: an MDF4 file (a speed channel on its time base), a CAN log (BLF, ASC, TRC, candump;
+    decoded with --profile or --dbc), a CSV or Excel sheet (time and speed columns, as for a cycle;
+    --time-column and --sheet apply to it too) or an MCAP log. Its time is put on the cycle's by the
+    cycle time it carries (a *cycle_time* channel or column, the setpoint frames' cycle time), else from
+    its first sample in real time, and on the first movement when it starts more than 2 s earlier than
+    the cycle; the report says which.
+    """
+    from ..runs.foreign import recording_format
+
+    if target_spec is None:
+        if recording_format(log) != "mcap":
+            raise InputError(f"{log}: a recording from another system is rated against a cycle: give --target CYCLE")
+        for name, value in (("--dbc", dbc_path), ("--measured-speed", measured_speed)):
+            if value is not None:
+                raise InputError(f"{name}: only with --target (an MCAP log carries its decoded feedback)")
+        return _compare_log(log, vehicle_spec, plot_path, profile_spec, as_json)
+    from ..runs.compare import compare_target_traces, format_target_comparison
+
+    report, target, driven = compare_target_traces(target_spec, log, vehicle_spec, measured_speed,
+                                                   profile=profile_spec, dbc=dbc_path)
+    _plot(plot_path, target, driven, f"{Path(log).name}: target {target.name} and measured speed",
+          report["drive_quality"])
+    if as_json:
+        echo_json(report)
+    else:
+        click.echo(format_target_comparison(report))
+        if plot_path:
+            click.echo(f"plot: {plot_path}")
+
+
+def _plot(plot_path, target, driven, title, assessment):
+    if not plot_path:
+        return
+    from ..plot import plot_replay_comparison, save_figure
+
+    save_figure(plot_replay_comparison(target, driven, title=title, assessment=assessment), plot_path)
+
+
+def _compare_log(log, vehicle_spec, plot_path, profile_spec, as_json):
+    from ..runs import read_run
+    from ..runs.compare import compare_run, format_comparison, run_traces
+
+    report = compare_run(log, vehicle_spec, profile=profile_spec)
+    if plot_path:
+        target, driven, _ = run_traces(read_run(log))
+        _plot(plot_path, target, driven, f"{Path(log).name}: target and measured speed", report["drive_quality"])
+    if as_json:
+        echo_json(report)
+    else:
+        click.echo(format_comparison(report))
+        if plot_path:
+            click.echo(f"plot: {plot_path}")

@@ -226,3 +226,78 @@ def format_comparison(report: dict) -> str:
     detail = ", ".join(f"{k} {v}" for k, v in sorted(rej["by_reason"].items())) or "none"
     lines.append(f"rejected feedback frames: {rej['total']} ({detail})")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ --target
+
+def compare_target(target, recording_path, vehicle=None, measured_speed=None, profile=None, dbc=None,
+                   columns=None) -> dict:
+    """The report of :func:`compare_target_traces` alone."""
+    return compare_target_traces(target, recording_path, vehicle, measured_speed, profile, dbc, columns)[0]
+
+
+def compare_target_traces(target, recording_path, vehicle=None, measured_speed=None, profile=None, dbc=None,
+                          columns=None) -> tuple:
+    """(report, target Cycle, driven Cycle or None): rate a run recorded by any system against the cycle ``target`` (JSON-serialisable report).
+
+    ``recording_path``: an MDF4, CAN log (BLF, ASC, TRC, candump), CSV or workbook recording
+    (:mod:`dynotools.runs.foreign`), or a dynotools MCAP log (its feedback on its logged cycle time).
+    ``target``: a Cycle, built-in name or cycle file. ``vehicle``: default the vehicle an MCAP log
+    records, else ``paper``. ``measured_speed``, ``profile``, ``dbc``, ``columns``: how the recording
+    is read (:func:`dynotools.runs.foreign.read_recording`). The drive quality is the same
+    :func:`dynotools.drivequality.assess` as ``compare`` and ``simulate`` report (SAE J2951 ratings,
+    WLTP and EPA bands, achieved measures), over the part of the cycle the recording reached.
+
+    Keys: ``recording``, ``run`` (cycle, duration, cycle time reached, vehicle), ``alignment`` (how the
+    recording's time was put on the cycle's: :func:`dynotools.runs.foreign.align`), ``notes``,
+    ``drive_quality`` (None if fewer than 3 samples of the cycle were reached).
+    """
+    from ..cycle import load_cycle
+    from ..drivequality import assess
+    from ..vehicle import load_vehicle
+    from .foreign import align, read_recording, recording_format
+
+    target = load_cycle(target)
+    notes = list(target.meta.get("notes", ()))
+    if recording_format(recording_path) == "mcap":
+        run = read_run(recording_path)
+        require_topics(run)
+        _, driven, reached = run_traces(run, target=target)
+        vehicle = vehicle if vehicle is not None else (run.info.get("vehicle") or "paper")
+        recording = {"path": str(recording_path), "format": "mcap", "speed": "/dyno/feedback speed_mps",
+                     "samples": len(run.feedback), "cycle_time": "/dyno/feedback cycle_time_s"}
+        alignment = {"method": "cycle time", "offset_s": None, "text": "on the cycle time the log carries"}
+        notes += list(run.notes)
+    else:
+        found = read_recording(recording_path, measured_speed, profile=profile, dbc=dbc, columns=columns)
+        t, v, alignment = align(found, target)
+        driven, reached = driven_on_target(target, t, v, f"{recording_path}: {found.speed_source}")
+        recording = found.summary()
+        notes += found.notes
+    vehicle = load_vehicle(vehicle if vehicle is not None else "paper")
+    report = assess(reached_part(target, driven), driven, vehicle) if driven is not None else None
+    return {
+        "recording": recording,
+        "run": {"cycle": target.name, "cycle_source": target.source, "cycle_duration_s": target.duration_s,
+                "cycle_time_reached_s": min(reached, target.duration_s), "vehicle": vehicle.name},
+        "alignment": alignment,
+        "notes": notes,
+        "drive_quality": report,
+    }, target, driven
+
+
+def format_target_comparison(report: dict) -> str:
+    """Human-readable text of :func:`compare_target`'s report."""
+    from ..drivequality import format_assessment
+
+    rec, r = report["recording"], report["run"]
+    lines = [f"recording: {rec['path']} ({rec['format']}; speed: {rec['speed']})",
+             f"  cycle {r['cycle']} ({r['cycle_duration_s']:g} s), reached {r['cycle_time_reached_s']:.1f} s, "
+             f"vehicle {r['vehicle']}",
+             f"  aligned {report['alignment']['text']}"]
+    lines += [f"  note: {note}" for note in report.get("notes", ())]
+    if report["drive_quality"] is not None:
+        lines += ["", format_assessment(report["drive_quality"])]
+    else:
+        lines += ["", "drive quality: the recording covers fewer than 3 samples of the cycle"]
+    return "\n".join(lines)
