@@ -339,10 +339,12 @@ def speed_column(sheet: Sheet, wanted: str | None = None, measured: bool = False
     if speeds:
         listed = ", ".join(repr(sheet.header[i].strip()) for i in speeds)
         sheet.fail(None, f"several speed columns ({listed}): name the one to use")
-    unitless = [i for i, (n, _u) in enumerate(names) if n.lower() in SPEED_WORDS]
-    if unitless:
-        sheet.fail(None, f"speed column {sheet.header[unitless[0]].strip()!r} names no unit: give it in the "
-                   f"header, e.g. 'Speed [km/h]' ({known_units('speed')})")
+    named = [i for i, (n, _u) in enumerate(names) if n.lower() in SPEED_WORDS]
+    if named:
+        cell, unit = sheet.header[named[0]].strip(), names[named[0]][1]
+        fault = f"unit {unit!r} is not a speed unit" if unit else "names no unit"
+        sheet.fail(None, f"speed column {cell!r}: {fault}: give it in the header, e.g. 'Speed [km/h]' "
+                   f"({known_units('speed')})")
     sheet.fail(None, f"no speed column: none names a speed unit ({known_units('speed')}), e.g. 'Speed [km/h]' "
                f"(columns: {', '.join(repr(c.strip()) for c in sheet.header)})")
 
