@@ -185,6 +185,7 @@ class Sheet:
     rows: list
     where_word: str = "line"      # "line" for a CSV, "sheet 'NAME' row" for a workbook
     decimal_comma: bool = False
+    header_row: int | None = None  # where the header is (a fault of the columns is said there)
 
     def where(self, k: int) -> str:
         return f"{self.where_word} {self.rows[k]}"
@@ -192,7 +193,7 @@ class Sheet:
     def fail(self, k, text: str):
         """Raise the one-line error of data row ``k`` (None: the file as a whole)."""
         if self.where_word == "line":
-            raise CycleFileError(self.path, None if k is None else self.rows[k], text)
+            raise CycleFileError(self.path, self.header_row if k is None else self.rows[k], text)
         where = self.where_word.rsplit(" row", 1)[0] if k is None else self.where(k)
         raise InputError(f"{self.path}: {where}: {text}")
 
@@ -260,13 +261,13 @@ def read_csv_sheet(text: str | None, path) -> Sheet:
         raise CycleFileError(path, None, "empty file (expected a header naming the time and speed columns)")
     sep = _separator(header_line)
     reader = csv.reader(io.StringIO(text, newline=None), delimiter=sep)
-    header, units, cells, rows = None, None, [], []
+    header, units, cells, rows, header_row = None, None, [], [], None
     try:
         for row in reader:
             if not row or all(not c.strip() for c in row) or (header is None and row[0].lstrip().startswith("#")):
                 continue
             if header is None:
-                header, width = row, len(row)
+                header, width, header_row = row, len(row), reader.line_num
                 continue
             if not cells and units is None and _is_units_row(row):
                 units = (row + [""] * width)[:width]
@@ -277,7 +278,7 @@ def read_csv_sheet(text: str | None, path) -> Sheet:
         raise CycleFileError(path, reader.line_num, f"malformed CSV: {err}") from None
     if header is not None and _is_number(header[0].strip().lstrip("\ufeff")):
         raise CycleFileError(path, 1, "no header: the first line must name the columns, e.g. 'Time [s];Speed [km/h]'")
-    return Sheet(str(path), header, units, cells, rows, "line", decimal_comma=sep != ",")
+    return Sheet(str(path), header, units, cells, rows, "line", decimal_comma=sep != ",", header_row=header_row)
 
 
 def _is_units_row(row) -> bool:

@@ -67,12 +67,12 @@ def test_strict_csv_keeps_its_reader():
 
 @pytest.mark.parametrize("text,where,fault", [
     ("Time [s];Speed [km/h]\n0;0\n1;2,5\n2;abc\n3;0\n", ":4:", "Speed [km/h]: 'abc' is not a number"),
-    ("Time [s];Speed\n0;0\n1;2\n2;0\n", "", "speed column 'Speed': names no unit"),
-    ("Time [s];Speed [furlong/h]\n0;0\n1;2\n2;0\n", "", "unit 'furlong/h' is not a speed unit"),
-    ("Time [s];Drehzahl [1/min]\n0;0\n1;2\n2;0\n", "", "no speed column: none names a speed unit"),
+    ("Time [s];Speed\n0;0\n1;2\n2;0\n", ":1:", "speed column 'Speed': names no unit"),
+    ("Time [s];Speed [furlong/h]\n0;0\n1;2\n2;0\n", ":1:", "unit 'furlong/h' is not a speed unit"),
+    ("# export of bench 4\nTime [s];Drehzahl [1/min]\n0;0\n1;2\n2;0\n", ":2:", "no speed column: none names"),
     ("Time [s];Speed [km/h]\n0;0\n1;-2\n2;0\n", ":3:", "negative speed -2 km/h"),
     ("Time [s];Speed [km/h]\n0;0\n2;2\n1;0\n", ":4:", "time 1 s does not increase"),
-    ("Speed [km/h];gear\n0;0\n2;2\n1;0\n", "", "no time column"),
+    ("Speed [km/h];gear\n0;0\n2;2\n1;0\n", ":1:", "no time column"),
 ])
 def test_bad_lab_csv_is_one_line_naming_file_and_line(tmp_path, text, where, fault):
     path = tmp_path / "bad.csv"

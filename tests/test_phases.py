@@ -145,7 +145,7 @@ def test_resample_and_concatenate_keep_phases():
     ("time_s,speed_kmh,phase\n0,0,a\n1,3,\n2,0,b\n", 3, "phase: empty value"),
     ("time_s,speed_kmh,phase\n0,0,a\n1,3\n2,0,b\n", 3, "expected 3 values"),
     ("time_s,speed_kmh,phase,phase\n0,0,a,a\n", 1, "appears twice"),
-    ("time_s,speed_kmh,lap\n0,0,1\n", 1, "unknown column"),
+    ("time_s,speed_kmh,lap\n0,0,1\n", 1, "at least 3"),    # other columns are read past
 ])
 def test_bad_phase_columns(text, line, fault, tmp_path):
     path = tmp_path / "bad.csv"
