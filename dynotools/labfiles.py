@@ -206,9 +206,10 @@ class Sheet:
 
     def numbers(self, index: int, allow_empty: bool = False) -> np.ndarray:
         """The values of column ``index`` as floats (NaN for an empty cell if ``allow_empty``)."""
-        column = [row[index].strip() for row in self.cells]
         if self.decimal_comma:
-            column = [c.replace(",", ".") for c in column]
+            column = [row[index].strip().replace(",", ".") for row in self.cells]
+        else:
+            column = [row[index].strip() for row in self.cells]
         try:
             values = np.array(column, dtype=float)
         except ValueError:
@@ -263,16 +264,19 @@ def read_csv_sheet(text: str | None, path) -> Sheet:
     reader = csv.reader(io.StringIO(text, newline=None), delimiter=sep)
     header, units, cells, rows, header_row = None, None, [], [], None
     try:
-        for row in reader:
-            if not row or all(not c.strip() for c in row) or (header is None and row[0].lstrip().startswith("#")):
+        for row in reader:   # blank lines (also ';;;') and comments before the header are skipped
+            if header is None or not cells:
+                if not any(c.strip() for c in row) or (header is None and row[0].lstrip().startswith("#")):
+                    continue
+                if header is None:
+                    header, width, header_row = row, len(row), reader.line_num
+                    continue
+                if units is None and _is_units_row(row):
+                    units = (row + [""] * width)[:width]
+                    continue
+            elif not any(row):
                 continue
-            if header is None:
-                header, width, header_row = row, len(row), reader.line_num
-                continue
-            if not cells and units is None and _is_units_row(row):
-                units = (row + [""] * width)[:width]
-                continue
-            cells.append(_fit_row(row, width, path, reader.line_num))
+            cells.append(row if len(row) == width else _fit_row(row, width, path, reader.line_num))
             rows.append(reader.line_num)
     except csv.Error as err:
         raise CycleFileError(path, reader.line_num, f"malformed CSV: {err}") from None
