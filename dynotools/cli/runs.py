@@ -78,11 +78,11 @@ def compare_command(log, target_spec, vehicle_spec, plot_path, profile_spec, dbc
     The unfinished log of a killed replay (.NAME.*.mcap beside NAME.mcap) is read up to its last
     flushed chunk and compared over the part of the cycle it reached.
 
-    \b
     With --target CYCLE, RECORDING is a run from any system, rated against CYCLE with the same drive
     quality report: an MDF4 file (a speed channel on its time base), a CAN log (BLF, ASC, TRC, candump;
     decoded with --profile or --dbc), a CSV or Excel sheet (time and speed columns, as for a cycle;
-    --time-column and --sheet apply to it too) or an MCAP log. Its time is put on the cycle's by the
+    --time-column and --sheet apply to it too, and --speed-column or --speed-channel when
+    --measured-speed is not given) or an MCAP log. Its time is put on the cycle's by the
     cycle time it carries (a *cycle_time* channel or column, the setpoint frames' cycle time), else from
     its first sample in real time, and on the first movement when it starts more than 2 s earlier than
     the cycle; the report says which.

@@ -88,16 +88,19 @@ def read_recording(path, measured_speed: str | None = None, profile=None, dbc=No
     ``measured_speed``: the speed's channel (MDF), column (CSV, workbook) or DBC signal (CAN log,
     ``MESSAGE.SIGNAL`` or a signal name unique in the DBC); default: found by name and unit (MDF, CSV)
     or the profile's measured speed (CAN). ``profile``, ``dbc``: how a CAN log is decoded (default
-    the shipped ``dynotools`` profile). ``columns``: the time column and sheet of a CSV or workbook.
+    the shipped ``dynotools`` profile). ``columns``: the time column and sheet of a CSV or workbook, and
+    the speed channel or column when ``measured_speed`` is not given (default: the active
+    :func:`dynotools.labfiles.reading`'s).
     """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file" if not path.exists() else f"{path}: not a file")
     kind = recording_format(path)
+    columns = columns or active_columns()
     if kind == "mdf":
-        return read_mdf_recording(path, measured_speed)
+        return read_mdf_recording(path, measured_speed or columns.speed_channel)
     if kind == "sheet":
-        return read_sheet_recording(path, measured_speed, columns or active_columns())
+        return read_sheet_recording(path, measured_speed or columns.speed_column, columns)
     if kind == "can":
         return read_can_recording(path, measured_speed, profile, dbc)
     raise InputError(f"{path}: a dynotools MCAP log is read by compare itself, not as a foreign recording")
