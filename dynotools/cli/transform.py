@@ -20,6 +20,7 @@ from ..transform.rde_targets import summary_lines as rde_summary_lines
 from ..transform.segments import load_segment
 from ..vehicle import load_vehicle
 from .app import _finite, echo_json, format_table, json_option, main, vehicle_option
+from .cyclefiles import cycle_file_options
 
 #: solves shorter than this show no progress lines
 PROGRESS_AFTER_S = 1.0
@@ -181,6 +182,7 @@ def _summary(report: dict, out_path: str) -> str:
 
 
 @main.command("transform")
+@cycle_file_options
 @click.argument("cycle_spec", metavar="CYCLE")
 @vehicle_option()
 @click.option("--like", "like_spec", metavar="CYCLE2",

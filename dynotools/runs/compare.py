@@ -26,23 +26,42 @@ from .timing import setpoint_timing
 _REJECT_RE = re.compile(r"^rejected feedback frame: ([^:]+)")
 
 
-def run_traces(run):
-    """(target Cycle, driven Cycle or None, cycle time reached in s) of a :class:`RunLog`."""
-    if CYCLE_ATTACHMENT not in run.attachments:
-        cut = "" if run.truncated_at_byte is None else f" (the file is cut after byte {run.truncated_at_byte})"
-        raise InputError(f"{run.path}: no {CYCLE_ATTACHMENT} attachment{cut}: not a dynotools replay log")
-    text = run.attachments[CYCLE_ATTACHMENT].decode("utf-8")
-    name = run.info.get("cycle") or "target"
-    target = parse_cycle_text(text, f"{run.path}:{CYCLE_ATTACHMENT}", name=str(name))
+def run_traces(run, target=None):
+    """(target Cycle, driven Cycle or None, cycle time reached in s) of a :class:`RunLog`; ``target``: a
+    Cycle to rate the run against instead of the cycle attached to the log."""
+    if target is None:
+        target = attached_target(run)
     require_fields(run, FEEDBACK_TOPIC)
     # the stop phase after a cycle that ended at rest belongs to the cycle's end; after a ramp-down not
     ramped = any(m.get("phase") == "ramp-down" for _, m in run.feedback)
     phases = {"run"} if ramped else {"run", "stop"}
     rows = [(m["cycle_time_s"], m["speed_mps"]) for _, m in run.feedback if m.get("phase") in phases]
-    if len(rows) < 2:
-        return target, None, 0.0
     t = np.array([r[0] for r in rows], dtype=float)
     v = np.array([r[1] for r in rows], dtype=float)
+    driven, reached = driven_on_target(target, t, v, f"{run.path}:/dyno/feedback")
+    return target, driven, reached
+
+
+def attached_target(run):
+    """The target cycle a run's log carries (its cycle CSV attachment)."""
+    if CYCLE_ATTACHMENT not in run.attachments:
+        cut = "" if run.truncated_at_byte is None else f" (the file is cut after byte {run.truncated_at_byte})"
+        raise InputError(f"{run.path}: no {CYCLE_ATTACHMENT} attachment{cut}: not a dynotools replay log")
+    text = run.attachments[CYCLE_ATTACHMENT].decode("utf-8")
+    name = run.info.get("cycle") or "target"
+    return parse_cycle_text(text, f"{run.path}:{CYCLE_ATTACHMENT}", name=str(name))
+
+
+def driven_on_target(target, cycle_time_s, speed_mps, source: str):
+    """(driven Cycle or None, cycle time reached in s) of measured speeds at known cycle times.
+
+    The samples are sorted by cycle time (several at one cycle time: their mean) and interpolated onto
+    the target's grid up to the cycle time reached; the driven trace has the target's grade and phases
+    over that part. None when fewer than 2 samples or 3 grid points are covered.
+    """
+    t, v = np.asarray(cycle_time_s, dtype=float), np.asarray(speed_mps, dtype=float)
+    if t.size < 2:
+        return None, 0.0
     order = np.argsort(t, kind="stable")
     t, v = t[order], v[order]
     # several frames at the same cycle time: keep their mean
@@ -52,13 +71,13 @@ def run_traces(run):
     t_rel = target.time_s - target.t0_s
     n = int(np.count_nonzero(t_rel <= reached + 1e-9))
     if n < 3:
-        return target, None, reached
+        return None, reached
     grid = t_rel[:n]
     driven_v = np.interp(grid, t_unique, v_unique)
     # the driven trace ran on the target's road: its grade and phases over the part reached
     driven = _first_samples(target, n).with_speed(np.maximum(driven_v, 0.0), name=f"{target.name} (measured)",
-                                                  source=f"{run.path}:/dyno/feedback")
-    return target, driven, reached
+                                                  source=source)
+    return driven, reached
 
 
 def reached_part(target, driven):
@@ -286,4 +305,79 @@ def format_comparison(report: dict) -> str:
     rej = report["rejected"]
     detail = ", ".join(f"{k} {v}" for k, v in sorted(rej["by_reason"].items())) or "none"
     lines.append(f"rejected feedback frames: {rej['total']} ({detail})")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ --target
+
+def compare_target(target, recording_path, vehicle=None, measured_speed=None, profile=None, dbc=None,
+                   columns=None) -> dict:
+    """The report of :func:`compare_target_traces` alone."""
+    return compare_target_traces(target, recording_path, vehicle, measured_speed, profile, dbc, columns)[0]
+
+
+def compare_target_traces(target, recording_path, vehicle=None, measured_speed=None, profile=None, dbc=None,
+                          columns=None) -> tuple:
+    """(report, target Cycle, driven Cycle or None): rate a run recorded by any system against the cycle ``target`` (JSON-serialisable report).
+
+    ``recording_path``: an MDF4, CAN log (BLF, ASC, TRC, candump), CSV or workbook recording
+    (:mod:`dynotools.runs.foreign`), or a dynotools MCAP log (its feedback on its logged cycle time).
+    ``target``: a Cycle, built-in name or cycle file. ``vehicle``: default the vehicle an MCAP log
+    records, else ``paper``. ``measured_speed``, ``profile``, ``dbc``, ``columns``: how the recording
+    is read (:func:`dynotools.runs.foreign.read_recording`). The drive quality is the same
+    :func:`dynotools.drivequality.assess` as ``compare`` and ``simulate`` report (SAE J2951 ratings,
+    WLTP and EPA bands, achieved measures), over the part of the cycle the recording reached.
+
+    Keys: ``recording``, ``run`` (cycle, duration, cycle time reached, vehicle), ``alignment`` (how the
+    recording's time was put on the cycle's: :func:`dynotools.runs.foreign.align`), ``notes``,
+    ``drive_quality`` (None if fewer than 3 samples of the cycle were reached).
+    """
+    from ..cycle import load_cycle
+    from ..drivequality import assess
+    from ..vehicle import load_vehicle
+    from .foreign import align, read_recording, recording_format
+
+    target = load_cycle(target)
+    notes = list(target.meta.get("notes", ()))
+    if recording_format(recording_path) == "mcap":
+        run = read_run(recording_path)
+        require_topics(run)
+        _, driven, reached = run_traces(run, target=target)
+        vehicle = vehicle if vehicle is not None else (run.info.get("vehicle") or "paper")
+        recording = {"path": str(recording_path), "format": "mcap", "speed": "/dyno/feedback speed_mps",
+                     "samples": len(run.feedback), "cycle_time": "/dyno/feedback cycle_time_s"}
+        alignment = {"method": "cycle time", "offset_s": None, "text": "on the cycle time the log carries"}
+        notes += list(run.notes)
+    else:
+        found = read_recording(recording_path, measured_speed, profile=profile, dbc=dbc, columns=columns)
+        t, v, alignment = align(found, target)
+        driven, reached = driven_on_target(target, t, v, f"{recording_path}: {found.speed_source}")
+        recording = found.summary()
+        notes += found.notes
+    vehicle = load_vehicle(vehicle if vehicle is not None else "paper")
+    report = assess(reached_part(target, driven), driven, vehicle) if driven is not None else None
+    return {
+        "recording": recording,
+        "run": {"cycle": target.name, "cycle_source": target.source, "cycle_duration_s": target.duration_s,
+                "cycle_time_reached_s": min(reached, target.duration_s), "vehicle": vehicle.name},
+        "alignment": alignment,
+        "notes": notes,
+        "drive_quality": report,
+    }, target, driven
+
+
+def format_target_comparison(report: dict) -> str:
+    """Human-readable text of :func:`compare_target`'s report."""
+    from ..drivequality import format_assessment
+
+    rec, r = report["recording"], report["run"]
+    lines = [f"recording: {rec['path']} ({rec['format']}; speed: {rec['speed']})",
+             f"  cycle {r['cycle']} ({r['cycle_duration_s']:g} s), reached {r['cycle_time_reached_s']:.1f} s, "
+             f"vehicle {r['vehicle']}",
+             f"  aligned {report['alignment']['text']}"]
+    lines += [f"  note: {note}" for note in report.get("notes", ())]
+    if report["drive_quality"] is not None:
+        lines += ["", format_assessment(report["drive_quality"])]
+    else:
+        lines += ["", "drive quality: the recording covers fewer than 3 samples of the cycle"]
     return "\n".join(lines)
