@@ -8,7 +8,6 @@ import os
 import stat
 import subprocess
 import zipfile
-from pathlib import Path
 
 import pytest
 
