@@ -105,33 +105,21 @@ def test_reading_a_file_that_is_not_mcap_is_one_line_input_error(tmp_path):
         rec.read_run(tmp_path / "missing.mcap")
 
 
-def test_packed_chunk_indexes_give_the_same_file_as_the_plain_writer(tmp_path):
-    """The recorder's writer keeps its chunk indexes encoded (to bound memory on long runs); the file must
-    be byte for byte what mcap's own Writer writes, and read back with its reader, summary included."""
-    import io
-
-    from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
-
-    from dynotools.runs.mcap_writer import PackedChunkIndexes, pack_chunk_indexes
-
-    def write(pack):
-        out = io.BytesIO()
-        writer = Writer(out, chunk_size=4096, compression=CompressionType.ZSTD)
-        if pack:
-            pack_chunk_indexes(writer)
-            assert isinstance(writer._Writer__chunk_indices, PackedChunkIndexes)
-        writer.start(profile="", library="test")
-        schema = writer.register_schema("s", "jsonschema", b"{}")
-        channel = writer.register_channel("/t", "json", schema)
-        for k in range(3000):
-            writer.add_message(channel, log_time=k * 1000, data=b'{"k": %d}' % k, publish_time=k * 1000)
-        writer.finish()
-        return out.getvalue()
-
-    packed, plain = write(True), write(False)
-    assert packed == plain
-    reader = make_reader(io.BytesIO(packed))
-    summary = reader.get_summary()
-    assert len(summary.chunk_indexes) > 10
-    assert sum(1 for _ in reader.iter_messages()) == 3000
+def test_the_log_reads_back_with_the_mcap_readers_summary_and_index(tmp_path):
+    """The recorder writes through foxglove-sdk's MCAP writer (a public API that keeps the chunk indexes
+    of a long run compactly); mcap's reader finds every chunk in the summary and reads every message
+    through the index."""
+    path = tmp_path / "run.mcap"
+    recorder, _ = _write_run(path, n=3000, chunk_size=4096)
+    recorder.close()
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        assert reader.get_header().library.startswith("foxglove-sdk")
+        summary = reader.get_summary()
+        assert len(summary.chunk_indexes) > 10
+        assert summary.statistics.message_count == 3000 + 3000 + 1500 + 1
+        counts = {}
+        for _schema, channel, _message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts == {rec.SETPOINT_TOPIC: 3000, rec.FRAMES_TOPIC: 3000, rec.FEEDBACK_TOPIC: 1500,
+                      rec.EVENTS_TOPIC: 1}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 
 from ..errors import InputError
-from ..runs.schema import TOPIC_SCHEMAS
+from ..runs.schema import LOGGED_TOPIC_SCHEMAS
 
 DEFAULT_LIVE_HOST = "127.0.0.1"
 DEFAULT_LIVE_PORT = 8765
@@ -38,7 +38,7 @@ class LiveView:
             topic: foxglove.Channel(topic, message_encoding="json", context=self.context,
                                     schema=foxglove.Schema(name=schema["title"], encoding="jsonschema",
                                                            data=json.dumps(schema).encode()))
-            for topic, schema in TOPIC_SCHEMAS.items()
+            for topic, schema in LOGGED_TOPIC_SCHEMAS.items()
         }
 
     @property

@@ -1,9 +1,15 @@
-"""The MCAP writer of a run (the recorder's default, crash-safe format).
+"""The MCAP writer of a run (the recorder's default, crash-safe format), on foxglove-sdk's MCAP writer.
 
 JSON messages with JSON schemas on the topics of :mod:`dynotools.runs.schema`; metadata ``dynotools``
 and, at the end, ``dynotools.summary``; the attachments given (cycle CSV, profile, DBC). Chunks are
-zstd-compressed, at most ``chunk_size`` bytes, and closed on every :meth:`McapWriter.flush` (the
-recorder flushes at least every ``flush_interval_s``), so a killed run loses at most the last chunk.
+zstd-compressed, at most about ``chunk_size`` bytes before compression, and closed on every
+:meth:`McapWriter.flush` (the recorder flushes at least every ``flush_interval_s``), so a killed run
+loses at most the last chunk.
+
+The file is written by foxglove-sdk's ``MCAPWriter`` (``foxglove.open_mcap``), which keeps the index
+of each chunk (for the summary at the end of the file) in its own compact form: a long run's memory
+grows by bytes per chunk, not by the Python objects of a writer in Python (BENCHMARKS.md, recorder
+memory). The channel and schema records of a topic are written with its first message.
 """
 
 from __future__ import annotations
@@ -13,12 +19,42 @@ import json
 import os
 import time
 
-from mcap.data_stream import RecordBuilder
-from mcap.writer import CompressionType, Writer
-
-from .. import __version__
 from ..fileio import temporary_beside
-from .schema import DEFAULT_CHUNK_SIZE, METADATA_NAME, SUMMARY_METADATA_NAME, TOPIC_SCHEMAS, string_values
+from .schema import DEFAULT_CHUNK_SIZE, LOGGED_TOPIC_SCHEMAS, METADATA_NAME, SUMMARY_METADATA_NAME, string_values
+
+
+class _WatchedFile:
+    """The file the SDK's writer writes through (``write``, ``seek``, ``tell``, ``flush``), keeping the
+    first OS error it met: the SDK reports a failed write as its own error (or only logs it, from a
+    message's write), the recorder needs the OSError (disk full, I/O error) to say what happened."""
+
+    def __init__(self, path):
+        self._file = open(path, "wb")
+        self.error: OSError | None = None
+
+    def _guard(self, method, *args):
+        try:
+            return method(*args)
+        except OSError as err:
+            self.error = self.error or err
+            raise
+
+    def write(self, data):
+        if self.error is not None:      # nothing after a failed write: the file ends where it failed
+            raise self.error
+        return self._guard(self._file.write, data)
+
+    def flush(self):
+        return self._guard(self._file.flush)
+
+    def seek(self, offset, whence=os.SEEK_SET):     # a seek writes what the file buffers
+        return self._guard(self._file.seek, offset, whence)
+
+    def tell(self):
+        return self._guard(self._file.tell)
+
+    def close(self):
+        self._file.close()
 
 
 class McapWriter:
@@ -32,7 +68,8 @@ class McapWriter:
     def __init__(self, path, metadata: dict, attachments=(), chunk_size: int = DEFAULT_CHUNK_SIZE):
         self.path = path
         self.temporary_path = temporary_beside(path)
-        self._stream = open(self.temporary_path, "wb")
+        self._stream = _WatchedFile(self.temporary_path)
+        self._writer = None
         try:
             self._start(metadata, attachments, chunk_size)
         except BaseException:
@@ -40,42 +77,77 @@ class McapWriter:
             raise
 
     def _start(self, metadata, attachments, chunk_size):
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        pack_chunk_indexes(self._writer)
-        self._writer.start(profile="", library=f"dynotools {__version__}")
-        self._channels = {}
-        for topic, schema in TOPIC_SCHEMAS.items():
-            schema_id = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                                     data=json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
-                                                                  schema_id=schema_id)
-        self._sequence = {topic: 0 for topic in TOPIC_SCHEMAS}
-        self._writer.add_metadata(METADATA_NAME, string_values(metadata))
-        now = time.time_ns()
-        for name, media_type, data in attachments:
-            self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type,
-                                        data=bytes(data))
-        self._writer.flush()   # also flushes the file: a disk that is already full is refused here
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+        self._foxglove = foxglove
+        self._context = foxglove.Context()     # this file's channels only (not the live view's)
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, profile="", chunk_size=int(chunk_size),
+                                   disable_seeking=True)
+        with self._sdk_errors():
+            self._writer = foxglove.open_mcap(self._stream, context=self._context, writer_options=options)
+            self._channels = {}
+            self._writer.write_metadata(METADATA_NAME, string_values(metadata))
+            now = time.time_ns()
+            for name, media_type, data in attachments:
+                self._writer.attach(log_time=now, create_time=now, name=name, media_type=media_type,
+                                    data=bytes(data))
+            self._writer.flush()   # also flushes the file: a disk that is already full is refused here
+
+    @contextlib.contextmanager
+    def _sdk_errors(self):
+        """An error of the SDK's writer that an OS error caused is that OSError."""
+        try:
+            yield
+        except RuntimeError:
+            if self._stream.error is not None:
+                raise self._stream.error from None
+            raise
+
+    def _channel(self, topic):
+        schema = LOGGED_TOPIC_SCHEMAS[topic]
+        sdk = self._foxglove
+        channel = sdk.Channel(topic, message_encoding="json", context=self._context,
+                              schema=sdk.Schema(name=schema["title"], encoding="jsonschema",
+                                                data=json.dumps(schema).encode()))
+        self._channels[topic] = channel
+        return channel
 
     def write(self, topic: str, log_time_ns: int, message: dict) -> None:
-        data = json.dumps(message, separators=(",", ":")).encode()
-        seq = self._sequence[topic]
-        self._sequence[topic] = seq + 1
-        self._writer.add_message(channel_id=self._channels[topic], log_time=int(log_time_ns),
-                                 publish_time=int(log_time_ns), data=data, sequence=seq)
+        if self._stream.error is not None:
+            raise self._stream.error
+        channel = self._channels.get(topic) or self._channel(topic)
+        channel.log(json.dumps(message, separators=(",", ":")).encode(), log_time=int(log_time_ns))
+        if self._stream.error is not None:     # a chunk written by this message failed
+            raise self._stream.error
 
     def add_summary(self, summary: dict) -> None:
-        self._writer.add_metadata(SUMMARY_METADATA_NAME, string_values(summary))
+        with self._sdk_errors():
+            self._writer.write_metadata(SUMMARY_METADATA_NAME, string_values(summary))
 
     def flush(self) -> None:
         """Close the current chunk and hand the file's buffer to the OS."""
-        self._writer.flush()
+        with self._sdk_errors():
+            self._writer.flush()
 
     def finish(self) -> None:
-        self._writer.finish()
+        with self._sdk_errors():
+            self._writer.close()
+        self._close_channels()
         self._stream.close()
 
+    def _close_channels(self):
+        for channel in getattr(self, "_channels", {}).values():
+            with contextlib.suppress(Exception):
+                channel.close()
+
     def close_partial(self) -> None:
+        if self._stream.error is None:        # stop here: no summary is written after what is there
+            self._stream.error = OSError("the log was closed before its end")
+        if self._writer is not None:
+            with contextlib.suppress(Exception):   # its end cannot be written: the file keeps its chunks
+                self._writer.close()
+        self._close_channels()
         with contextlib.suppress(OSError):   # what is still buffered may not fit either
             self._stream.close()
 
@@ -83,49 +155,3 @@ class McapWriter:
         self.close_partial()
         with contextlib.suppress(OSError):
             os.unlink(self.temporary_path)
-
-
-class PackedChunkIndexes:
-    """The chunk indexes of a file being written, kept as their encoded records.
-
-    The summary section at the end of an MCAP file lists a Chunk Index record for every chunk, so the
-    writer keeps one per chunk until ``finish()``. ``mcap.writer.Writer`` keeps them as ``ChunkIndex``
-    objects, about 650 bytes of Python objects each; with a chunk every 0.5 s that is 0.075 MiB a
-    minute, 4.5 MiB an hour of run. Encoded they are the ~110 bytes the file will hold: the same
-    records, written byte for byte as ``ChunkIndex.write`` writes them, 0.013 MiB a minute.
-    """
-
-    def __init__(self):
-        self._records = bytearray()
-        self._count = 0
-
-    def append(self, chunk_index) -> None:
-        builder = RecordBuilder()
-        chunk_index.write(builder)
-        self._records += builder.end()
-        self._count += 1
-
-    def write(self, builder) -> None:
-        """Write all the records (the writer calls ``index.write(builder)`` for each item)."""
-        builder.write(bytes(self._records))
-
-    def __iter__(self):
-        return iter((self,) if self._count else ())
-
-    def __len__(self):
-        return self._count
-
-    @property
-    def nbytes(self) -> int:
-        return len(self._records)
-
-
-def pack_chunk_indexes(writer) -> None:
-    """Have ``writer`` keep its chunk indexes encoded (:class:`PackedChunkIndexes`).
-
-    The list is the writer's own (mcap 1.x: ``Writer.__chunk_indices``, appended to once per chunk
-    and iterated once by ``finish()``); with another mcap that lacks it, the writer is left as it is.
-    """
-    name = "_Writer__chunk_indices"
-    if isinstance(getattr(writer, name, None), list) and not getattr(writer, name):
-        setattr(writer, name, PackedChunkIndexes())

@@ -2,7 +2,9 @@
 
 ``Recorder(["run.mcap", "run.mf4", "run.blf"], ...)`` writes the run to each file with the writer of its
 suffix (:func:`dynotools.runs.writers.writer_for`: MCAP, MF4, CSV, BLF, ASC, TRC, candump), the way
-python-can's ``Logger`` picks a writer, and feeds the live view's sinks. MCAP is the crash-safe
+python-can's ``Logger`` picks a writer, and feeds the live view's sinks. Views
+(:class:`dynotools.runs.targetview.TargetView`) add topics derived from the others (the look-ahead and
+the tolerance band), written and fed to the sinks like the replay's own. MCAP is the crash-safe
 format: its chunks reach the disk at least every ``flush_interval_s``; README.md says what each other
 format keeps when the process is killed.
 
@@ -22,7 +24,7 @@ import time
 
 from ..errors import InputError
 from ..fileio import check_distinct_paths, default_file_mode, replace_with
-from .schema import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL_S, EVENTS_TOPIC, log_message
+from .schema import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL_S, EVENTS_TOPIC, WARNING, log_message
 from .writers import format_name, writer_for
 
 
@@ -53,6 +55,10 @@ class Recorder:
         Files to attach (target cycle CSV, profile, DBC), in the formats that keep attachments.
     sinks : list of callables, optional
         Also called as ``sink(topic, log_time_ns, message)`` on the writer thread (the live view).
+    views : list of callables, optional
+        Called as ``view(topic, log_time_ns, message)`` on the writer thread with each message queued;
+        the ``(topic, log_time_ns, message)`` items it returns are written and fed to the sinks after
+        it. A view that raises is dropped, with a warning on /events (the log goes on).
     overwrite : bool
         Replace existing files (on :meth:`close`, with the complete new ones). Without it an existing
         file is refused up front (:class:`InputError`), before anything is run or written.
@@ -66,10 +72,12 @@ class Recorder:
     """
 
     def __init__(self, paths, metadata: dict, attachments=(), chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S, sinks=(), overwrite: bool = False):
+                 flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S, sinks=(), overwrite: bool = False,
+                 views=()):
         self.paths = _as_paths(paths)
         self._queue = queue.SimpleQueue()
         self._sinks = list(sinks)
+        self._views = list(views)
         self._flush_interval_s = flush_interval_s
         #: one line (file and OS error) once a write has failed, else None; polled by the replay
         self.write_error: str | None = None
@@ -169,6 +177,18 @@ class Recorder:
             self.errors[writer] = err
 
     def _write(self, topic, log_time_ns, message):
+        self._write_one(topic, log_time_ns, message)
+        for view in list(self._views):
+            try:
+                derived = view(topic, log_time_ns, message)
+            except Exception as err:  # a view must never stop the log: drop it and say so
+                self._views.remove(view)
+                text = f"{type(view).__name__} stopped: {type(err).__name__}: {err}"
+                derived = [(EVENTS_TOPIC, log_time_ns, log_message(log_time_ns, WARNING, text))]
+            for item in derived:
+                self._write_one(*item)
+
+    def _write_one(self, topic, log_time_ns, message):
         self._each("write", topic, log_time_ns, message)
         self.messages_written += 1
         for sink in self._sinks:

@@ -10,7 +10,14 @@ Topics (JSON messages, one JSON schema per channel, ``log_time`` in ns since the
                   ``target_speed_kmh`` and ``speed_error_kmh`` (measured - target)
 /can/frames       every frame sent and received: ``direction``, ``id``, ``dlc``, ``data`` (base64)
 /events           start, abort, watchdog, ramp-down, rejected frames: ``foxglove.Log``
+/dyno/band        the tolerance band at the setpoint's cycle time: ``rule``, ``target_kmh``,
+                  ``upper_kmh``, ``lower_kmh`` (20 Hz, run phase; :mod:`dynotools.runs.targetview`)
+/dyno/lookahead   target and band from a few seconds back to the look-ahead ahead of now, as arrays
+                  against ``offset_s`` (s from now), the measured speed behind now and a cursor (5 Hz)
 ================  ===================================================================================
+
+The last two are the driver's view (:data:`VIEW_TOPIC_SCHEMAS`), derived from the cycle and the others;
+readers of a run need only the first four (:data:`TOPIC_SCHEMAS`); :data:`LOGGED_TOPIC_SCHEMAS` are all.
 
 Metadata ``dynotools``: tool version, cycle, vehicle, options (JSON); ``dynotools.summary`` at the end
 of a run. Attachments: the target cycle CSV and the DBC.
@@ -25,6 +32,8 @@ SETPOINT_TOPIC = "/dyno/setpoint"
 FEEDBACK_TOPIC = "/dyno/feedback"
 FRAMES_TOPIC = "/can/frames"
 EVENTS_TOPIC = "/events"
+BAND_TOPIC = "/dyno/band"
+LOOK_AHEAD_TOPIC = "/dyno/lookahead"
 
 METADATA_NAME = "dynotools"
 SUMMARY_METADATA_NAME = "dynotools.summary"
@@ -121,12 +130,58 @@ LOG_SCHEMA = {
     },
 }
 
+def _numbers(description):
+    return {"type": "array", "items": {"type": "number"}, "description": description}
+
+
+BAND_SCHEMA = {
+    "title": "dynotools.Band",
+    "description": "The speed tolerance band of the rule at the setpoint's cycle time",
+    "type": "object",
+    "properties": {
+        "rule": {"type": "string", "enum": ["wltp", "epa"], "description": "wltp: +-2 km/h, +-1 s; epa: +-2 mph, +-1 s"},
+        "cycle_time_s": _number("time into the driving cycle, s"),
+        "target_kmh": _number("target speed of the cycle, km/h"),
+        "upper_kmh": _number("upper limit: highest target within +-1 s + tolerance, km/h"),
+        "lower_kmh": _number("lower limit: lowest target within +-1 s - tolerance, km/h"),
+    },
+}
+
+LOOK_AHEAD_SCHEMA = {
+    "title": "dynotools.LookAhead",
+    "description": "The target and its tolerance band around now, for the driver's view",
+    "type": "object",
+    "properties": {
+        "rule": {"type": "string", "enum": ["wltp", "epa"]},
+        "cycle_time_s": _number("now: the setpoint's cycle time, s"),
+        "look_back_s": _number("span behind now, s of cycle time"),
+        "look_ahead_s": _number("span ahead of now, s of cycle time"),
+        "time_s": _numbers("cycle times of the points, s"),
+        "offset_s": _numbers("the points' cycle times - now, s"),
+        "target_kmh": _numbers("target speed at the points, km/h"),
+        "upper_kmh": _numbers("upper band limit at the points, km/h"),
+        "lower_kmh": _numbers("lower band limit at the points, km/h"),
+        "measured_offset_s": _numbers("cycle times of the measured speeds behind now - now, s"),
+        "measured_kmh": _numbers("measured speed, km/h"),
+        "cursor_offset_s": _numbers("the cursor at now: [0, 0], s"),
+        "cursor_kmh": _numbers("the cursor's ends: [0, top of the plot], km/h"),
+    },
+}
+
+#: the topics of a replay, as readers of a run know them
 TOPIC_SCHEMAS = {
     SETPOINT_TOPIC: SETPOINT_SCHEMA,
     FEEDBACK_TOPIC: FEEDBACK_SCHEMA,
     FRAMES_TOPIC: FRAME_SCHEMA,
     EVENTS_TOPIC: LOG_SCHEMA,
 }
+#: the driver's view, derived from the cycle and the setpoints (:class:`dynotools.runs.targetview.TargetView`)
+VIEW_TOPIC_SCHEMAS = {
+    BAND_TOPIC: BAND_SCHEMA,
+    LOOK_AHEAD_TOPIC: LOOK_AHEAD_SCHEMA,
+}
+#: every topic a run log and the live view carry
+LOGGED_TOPIC_SCHEMAS = {**TOPIC_SCHEMAS, **VIEW_TOPIC_SCHEMAS}
 
 
 def frame_message(direction: str, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> dict:
