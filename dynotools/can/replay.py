@@ -73,6 +73,7 @@ from .bus import WallClock, receive_until, send_frame, sleep_until
 from .protocol import FrameRejected, RunMode
 from .supervision import SupervisionLimits, Supervisor
 from ..runs.timing import SetpointTiming, SpeedErrorStats
+from ..runs.targetview import DEFAULT_LOOK_AHEAD_S, check_view_options
 
 DEFAULT_RATE_HZ = 100.0
 DEFAULT_FEEDBACK_TIMEOUT_S = 0.2
@@ -113,7 +114,9 @@ class ReplayOptions:
     ``rate_hz`` None: the protocol's setpoint period (the profile's ``period_ms``, else the DBC's
     ``GenMsgCycleTime``, else 100 Hz). ``sender``: who puts the setpoint frames on the bus, a name in
     :data:`SENDERS` (``python``: this process at each slot; ``bcm``: the Linux kernel's broadcast
-    manager from a table planned ahead, SocketCAN only, :mod:`dynotools.can.bcm`).
+    manager from a table planned ahead, SocketCAN only, :mod:`dynotools.can.bcm`). ``band`` and
+    ``look_ahead_s``: the tolerance band (``wltp``/``epa``) and the span ahead of now, s, of the log's
+    driver's-view topics (:class:`dynotools.runs.targetview.TargetView`).
     """
 
     rate_hz: float | None = None
@@ -127,6 +130,8 @@ class ReplayOptions:
     realtime: bool = False
     supervision: SupervisionLimits = field(default_factory=SupervisionLimits)
     sender: str = DEFAULT_SENDER
+    band: str = "wltp"
+    look_ahead_s: float = DEFAULT_LOOK_AHEAD_S
 
     def validate(self) -> None:
         """Refuse options no replay should run with (one-line :class:`InputError` naming the field)."""
@@ -143,6 +148,7 @@ class ReplayOptions:
                              f"follow), got {decel:g}")
         if self.sender not in SENDERS:
             raise InputError(f"replay option sender: {self.sender!r} is not one of {', '.join(SENDERS)}")
+        check_view_options(self.band, self.look_ahead_s)
         try:
             self.supervision.validate()
         except ValueError as err:

@@ -13,6 +13,7 @@ from .. import __version__
 from ..cycle import format_cycle_csv
 from ..errors import InputError, LogWriteError
 from ..runs import CYCLE_ATTACHMENT, INFO, Recorder
+from ..runs.targetview import TargetView
 from ..units import KMH_PER_MPS
 from .replay import ReplayOptions, ReplayState, StopRequest, run_replay
 
@@ -75,7 +76,8 @@ def replay_cycle(bus, protocol, cycle, options: ReplayOptions | None = None, log
     metadata.update(extra_metadata or {})
     attachments = [(CYCLE_ATTACHMENT, "text/csv", format_cycle_csv(cycle).encode()), *protocol.attachments()]
     sinks = [sink for sink in (live, *sinks) if sink is not None]
-    recorder = (Recorder(log_path, metadata, attachments, sinks=sinks, overwrite=overwrite)
+    views = [TargetView(cycle, options.band, options.look_ahead_s)]   # the driver's view, in log and live view
+    recorder = (Recorder(log_path, metadata, attachments, sinks=sinks, overwrite=overwrite, views=views)
                 if (log_path or sinks) else None)
     result, failed = None, False
     try:

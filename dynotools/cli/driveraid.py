@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from ..errors import InputError
+from ..runs.targetview import DEFAULT_LOOK_AHEAD_S
 from .app import json_option, main
 
 BAND_CHOICE = click.Choice(["wltp", "epa"])
@@ -37,8 +38,9 @@ def _start_server(cycle, band, port, host, look_ahead_s, source, port_name):
 
 def driver_aid_options(func):
     """``--driver-aid``, ``--driver-aid-port``, ``--driver-aid-host``, ``--look-ahead-s``, ``--band`` for
-    ``replay``; the command gets one ``driver_aid`` argument: a function of the target cycle that starts
-    the driver's-aid server and returns it (a recorder sink), or None without ``--driver-aid``."""
+    ``replay``; the command gets a ``driver_aid`` argument: a function of the target cycle that starts
+    the driver's-aid server and returns it (a recorder sink), or None without ``--driver-aid``; and
+    ``band`` and ``look_ahead_s``, which also shape the log's look-ahead and band topics."""
 
     @functools.wraps(func)
     def wrapper(*args, driver_aid, driver_aid_port, driver_aid_host, look_ahead_s, band, **kwargs):
@@ -50,7 +52,7 @@ def driver_aid_options(func):
             return _start_server(cycle, band, driver_aid_port, driver_aid_host, look_ahead_s, "replay",
                                  "--driver-aid-port")
 
-        return func(*args, driver_aid=start, **kwargs)
+        return func(*args, driver_aid=start, band=band, look_ahead_s=look_ahead_s, **kwargs)
 
     options = [
         click.option("--driver-aid", is_flag=True,
@@ -60,8 +62,10 @@ def driver_aid_options(func):
                      help="Port of the driver's-aid page."),
         click.option("--driver-aid-host", default="127.0.0.1", show_default=True,
                      help="Address the driver's-aid page binds to (localhost only by default)."),
-        click.option("--look-ahead-s", type=float, default=10.0, show_default=True, help=LOOK_AHEAD_HELP),
-        click.option("--band", type=BAND_CHOICE, default="wltp", show_default=True, help=BAND_HELP),
+        click.option("--look-ahead-s", type=float, default=DEFAULT_LOOK_AHEAD_S, show_default=True,
+                     help=LOOK_AHEAD_HELP + " Also the span of the log's /dyno/lookahead topic."),
+        click.option("--band", type=BAND_CHOICE, default="wltp", show_default=True,
+                     help=BAND_HELP + " Also the band of the log's /dyno/band and /dyno/lookahead topics."),
     ]
     for option in reversed(options):
         wrapper = option(wrapper)

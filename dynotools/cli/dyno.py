@@ -280,8 +280,8 @@ def _supervision_options(func):
 @json_option()
 def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_path, overwrite, feedback_timeout_s,
                    ramp_decel_mps2, connect_timeout_s, abort_speed_error_kmh, abort_after_s, overspeed_margin_kmh,
-                   abort_reject_share, vehicle_spec, live, live_port, live_host, driver_aid, no_progress, realtime,
-                   sender, as_json):
+                   abort_reject_share, vehicle_spec, live, live_port, live_host, driver_aid, band, look_ahead_s,
+                   no_progress, realtime, sender, as_json):
     """Replay CYCLE to a dyno over CAN.
 
     Sends the profile's setpoint message (target speed and acceleration interpolated from the cycle,
@@ -343,7 +343,8 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
                                overspeed_margin_kmh=overspeed_margin_kmh, reject_share=abort_reject_share)
     options = ReplayOptions(rate_hz=rate_hz, speedup=speedup, feedback_timeout_s=feedback_timeout_s,
                             ramp_decel_mps2=ramp_decel_mps2, connect_timeout_s=connect_timeout_s,
-                            realtime=realtime, supervision=limits, sender=sender)
+                            realtime=realtime, supervision=limits, sender=sender, band=band,
+                            look_ahead_s=look_ahead_s)
     aid = driver_aid(target)   # serving before the bus opens: a port in use fails now
     can_bus = open_bus(**bus)
     state, stop = ReplayState(), StopRequest()

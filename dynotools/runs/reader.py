@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import operator
 import os
 import struct
 from dataclasses import dataclass, field
@@ -152,14 +153,15 @@ _READ_OPCODES = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.MESSAGE:
 
 def _top_records(handle, limit: int):
     """(opcode, content) of the top-level records of the first ``limit`` bytes (whole records, see
-    :func:`_complete_prefix`); records not in :data:`_READ_OPCODES` are passed over with a seek (a
-    run's message indexes hold one entry per message: decoding them would cost as much as the messages)."""
+    :func:`_complete_prefix`); message indexes are given too (the messages of the chunk before them
+    are then framed with numpy, :func:`_read_indexed_chunk`); the other records not in
+    :data:`_READ_OPCODES` are passed over with a seek."""
     pos = len(_MAGIC)
     handle.seek(pos)
     while pos + _RECORD_HEADER.size <= limit:
         opcode, length = _RECORD_HEADER.unpack(handle.read(_RECORD_HEADER.size))
         pos += _RECORD_HEADER.size
-        if opcode in _READ_OPCODES:
+        if opcode in _READ_OPCODES or opcode == Opcode.MESSAGE_INDEX:
             yield opcode, handle.read(length)
         else:
             handle.seek(pos + length)
@@ -168,12 +170,20 @@ def _top_records(handle, limit: int):
 
 def _read_records(run, handle, limit, sink, wanted) -> None:
     schemas, channels = {}, {}
+    chunk, indexes = None, []     # a chunk waits for the message indexes that follow it
     for opcode, content in _top_records(handle, limit):
+        if opcode == Opcode.MESSAGE_INDEX:
+            if chunk is not None:
+                indexes.append(content)
+            continue
+        if chunk is not None:
+            _read_chunk_with(run, chunk, indexes, schemas, channels, sink, wanted)
+            chunk, indexes = None, []
         stream = ReadDataStream(io.BytesIO(content))
         record = (Message.read(stream, len(content)) if opcode == Opcode.MESSAGE
                   else _READ_OPCODES[opcode].read(stream))
         if isinstance(record, Chunk):
-            _read_chunk(run, record, schemas, channels, sink, wanted)
+            chunk = record
         elif isinstance(record, (Schema, Channel)):
             _register(run, record, schemas, channels)
         elif isinstance(record, Message):
@@ -184,6 +194,65 @@ def _read_records(run, handle, limit, sink, wanted) -> None:
             run.attachments[record.name] = bytes(record.data)
         elif isinstance(record, Footer):
             run.complete = True
+    if chunk is not None:
+        _read_chunk_with(run, chunk, indexes, schemas, channels, sink, wanted)
+
+
+def _read_chunk_with(run, chunk, indexes, schemas, channels, sink, wanted) -> None:
+    """One chunk: framed with numpy from its message indexes when they cover all of it (messages only),
+    else record by record (a chunk that also holds schemas or channels, or has no index: the last of a
+    file cut short)."""
+    data_stream, length = get_chunk_data_stream(chunk)
+    data = data_stream.read(length)
+    if not (indexes and _read_indexed_chunk(run, data, indexes, channels, sink, wanted)):
+        _read_chunk(run, data, schemas, channels, sink, wanted)
+
+
+_INDEX_HEADER = struct.Struct("<HI")    # channel id, byte length of the (log time, offset) pairs
+
+
+def _read_indexed_chunk(run, data, indexes, channels, sink, wanted) -> bool:
+    """Deliver the messages of a chunk's ``data`` located by its message ``indexes`` (one per channel:
+    (log time, offset) of each message), in file order per channel. False (nothing delivered) when the
+    messages do not make up the whole chunk."""
+    import numpy as np
+
+    located = []
+    for content in indexes:
+        channel_id, size = _INDEX_HEADER.unpack_from(content)
+        pairs = np.frombuffer(content, dtype="<u8", count=size // 8, offset=_INDEX_HEADER.size).reshape(-1, 2)
+        located.append((channel_id, pairs[:, 1].astype(np.int64)))
+    raw = np.frombuffer(data, dtype=np.uint8)
+    total = 0
+    framed = []
+    for channel_id, offsets in located:
+        offsets = np.sort(offsets)
+        if offsets.size and (offsets[-1] + 31 > raw.size or (raw[offsets] != int(Opcode.MESSAGE)).any()):
+            return False
+        lengths = _u64_at(raw, offsets + 1)
+        times = _u64_at(raw, offsets + 15)
+        total += int((lengths + 9).sum())
+        framed.append((channel_id, offsets, lengths, times))
+    if total != len(data):
+        return False
+    framed.sort(key=lambda item: int(item[1][0]) if item[1].size else 0)
+    for channel_id, offsets, lengths, times in framed:
+        channel = channels.get(channel_id)
+        if channel is None or channel.topic not in wanted or not offsets.size:
+            continue
+        starts = (offsets + 31).tolist()
+        ends = (offsets + 9 + lengths.astype(np.int64)).tolist()
+        datas = [data[a:b] for a, b in zip(starts, ends)]
+        time_list = times.tolist()
+        sink(channel.topic, time_list, _decode_messages(run, channel, time_list, datas))
+    return True
+
+
+def _u64_at(raw, offsets):
+    """The little-endian uint64 at each of ``offsets`` in the byte array ``raw``."""
+    import numpy as np
+
+    return raw[offsets[:, None] + np.arange(8)].copy().view("<u8").ravel()
 
 
 def _register(run, record, schemas, channels) -> None:
@@ -198,12 +267,11 @@ def _register(run, record, schemas, channels) -> None:
 _MESSAGE_HEADER = struct.Struct("<HIQQ")   # channel id, sequence, log time, publish time
 
 
-def _read_chunk(run, chunk, schemas, channels, sink, wanted) -> None:
-    """The records of one chunk: messages framed with ``struct`` (a run has hundreds of thousands; the
-    per-record objects of ``mcap``'s chunk reader cost most of the reading), schemas and channels read by
-    ``mcap``'s record classes."""
-    data_stream, length = get_chunk_data_stream(chunk)
-    data = data_stream.read(length)
+def _read_chunk(run, data, schemas, channels, sink, wanted) -> None:
+    """The records of one chunk's ``data``: messages framed with ``struct`` (the per-record objects of
+    ``mcap``'s chunk reader would cost most of the reading), schemas and channels read by ``mcap``'s
+    record classes."""
+    length = len(data)
     batch, pos = {}, 0
     header, message_header = _RECORD_HEADER.size, _MESSAGE_HEADER.size
     record_at, message_at = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from
@@ -248,8 +316,8 @@ def _decode_messages(run, channel, times, datas) -> list:
     except ValueError:
         payloads = None
     name = _STRING_FIELD_OF.get(channel.topic)
-    if (payloads is None or len(payloads) != len(datas)
-            or any(type(p) is not dict or type(p.get(name, "")) is not str for p in payloads)):
+    if (payloads is None or len(payloads) != len(datas) or set(map(type, payloads)) != {dict}
+            or not set(map(type, map(operator.methodcaller("get", name, ""), payloads))) <= {str}):
         payloads = [_decode_message(run, channel, t, d) for t, d in zip(times, datas)]
     return payloads
 
