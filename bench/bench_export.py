@@ -5,6 +5,8 @@ at 100 Hz and the feedback at 50 Hz, each with its CAN frame encoded by the ship
 writes them (same topics, fields and frames). The baseline for each format does the same conversion
 with the libraries alone, in the same process: the mcap package's reader and ``json`` for the log, then
 python-can's writer for the frame formats, asammdf ``MDF.append``/``save`` for MF4 and ``csv`` for CSV.
+For the frame formats, python-can's writer alone (fed ready-made ``can.Message`` objects) is timed too:
+the floor of any conversion through it.
 
     python bench/bench_export.py [--minutes 30] [--repeat 3] [--json]
 """
@@ -162,6 +164,16 @@ def baseline_csv(path, out):
             w.writerow([t, topic, *values])
 
 
+def writer_alone(messages, out):
+    """python-can's writer for ``out``'s suffix fed ready-made ``can.Message`` objects: the floor of any
+    export through python-can's writers (no reading, no decoding, no building of the messages)."""
+    import can
+
+    with can.Logger(out) as writer:
+        for message in messages:
+            writer.on_message_received(message)
+
+
 BASELINES = {".mf4": baseline_mf4, ".csv": baseline_csv}
 FORMATS = (".mf4", ".blf", ".asc", ".trc", ".log", ".csv")
 
@@ -179,6 +191,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    from dynotools.runs.columns import read_columns
     from dynotools.runs.export import export_run
 
     with tempfile.TemporaryDirectory(prefix="bench-export-") as folder:
@@ -187,12 +200,18 @@ def main(argv=None) -> int:
         counts = synthetic_run(log, args.minutes)
         made_s = time.perf_counter() - start
         rows = []
+        columns, _run = read_columns(log, topics=["/can/frames"])
+        messages = list(columns.can_messages())
+        del columns
         for suffix in FORMATS:
             out = Path(folder) / f"export{suffix}"
             base = Path(folder) / f"baseline{suffix}"
             ours = [timed(export_run, log, out, True) for _ in range(args.repeat)]
             theirs = [timed(BASELINES.get(suffix, baseline_frames), log, base) for _ in range(args.repeat)]
-            rows.append({"format": suffix, "export_s": min(w for w, _ in ours), "export_cpu_s": min(c for _, c in ours),
+            alone = ([timed(writer_alone, messages, Path(folder) / f"alone{suffix}") for _ in range(args.repeat)]
+                     if suffix not in BASELINES else [(float("nan"), float("nan"))])
+            rows.append({"writer_alone_s": min(w for w, _ in alone), "writer_alone_cpu_s": min(c for _, c in alone),
+                         "format": suffix, "export_s": min(w for w, _ in ours), "export_cpu_s": min(c for _, c in ours),
                          "baseline_s": min(w for w, _ in theirs), "baseline_cpu_s": min(c for _, c in theirs),
                          "export_bytes": out.stat().st_size, "baseline_bytes": base.stat().st_size})
         log_bytes = log.stat().st_size
@@ -205,11 +224,14 @@ def main(argv=None) -> int:
     print(f"{today()}  {machine()}")
     print(f"log: {args.minutes:g} min, {counts}, {log_bytes / 1e6:.1f} MB, written by the recorder in {made_s:.1f} s; "
           f"load average {load:.1f}")
-    print("| format | export wall s | export CPU s | baseline wall s | baseline CPU s | export MB | baseline MB |")
-    print("|---|---|---|---|---|---|---|")
+    print("| format | export wall s | export CPU s | baseline wall s | baseline CPU s | python-can writer alone "
+          "wall / CPU s | export MB | baseline MB |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
+        alone = "-" if r["writer_alone_s"] != r["writer_alone_s"] else \
+            f"{r['writer_alone_s']:.2f} / {r['writer_alone_cpu_s']:.2f}"
         print(f"| {r['format']} | {r['export_s']:.2f} | {r['export_cpu_s']:.2f} | {r['baseline_s']:.2f} "
-              f"| {r['baseline_cpu_s']:.2f} | {r['export_bytes'] / 1e6:.1f} | {r['baseline_bytes'] / 1e6:.1f} |")
+              f"| {r['baseline_cpu_s']:.2f} | {alone} | {r['export_bytes'] / 1e6:.1f} | {r['baseline_bytes'] / 1e6:.1f} |")
     return 0
 
 

@@ -9,11 +9,13 @@ bookkeeping grows at the real rate per simulated minute.
 
 Each variant runs in a fresh interpreter, ``--repeat`` times; the median growth rate is printed:
 
-- ``recorder``: :class:`dynotools.runs.Recorder` writing a file (thread, queue, JSON, mcap);
+- ``recorder``: :class:`dynotools.runs.Recorder` writing a file (thread, queue, JSON, foxglove-sdk's MCAP
+  writer, which keeps each chunk's index in compact form);
 - ``recorder-realtime`` (only when asked for): the recorder at the real rate (sleeping until each
   message is due) with its own 0.5 s flush, to check that the accelerated variant grows as a run does;
-- ``writer``: the bare ``mcap.writer.Writer`` with the same chunk size and zstd, same messages
-  (JSON-encoded the same way), no queue and no thread;
+- ``writer``: the bare ``mcap.writer.Writer`` (the mcap package's, keeping a ``ChunkIndex`` object per
+  chunk) with the same chunk size and zstd, same messages (JSON-encoded the same way), no queue and no
+  thread;
 - ``writer-devnull``: the same, writing to /dev/null (no file buffering, no page cache);
 - ``json``: only building the message dicts and JSON-encoding them (the floor of any variant).
 

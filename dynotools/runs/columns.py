@@ -158,12 +158,21 @@ class RunColumns:
         import can
         import numpy as np
 
-        frames = list(self.frames())
-        order = np.argsort(np.frombuffer(self.frame_times, dtype=np.int64), kind="stable") if frames else []
-        for i in order:
-            t, ident, extended, rx, data = frames[i]
-            yield can.Message(timestamp=t / 1e9, arbitration_id=ident, is_extended_id=extended, is_rx=rx,
-                              dlc=len(data), data=data, channel=0)
+        n = self.frame_count
+        if not n:
+            return
+        times = np.frombuffer(self.frame_times, dtype=np.int64)
+        order = np.argsort(times, kind="stable")
+        lengths = np.frombuffer(self.frame_lengths, dtype=np.uint8)
+        starts = (np.cumsum(lengths, dtype=np.int64) - lengths)[order].tolist()
+        flags = np.frombuffer(self.frame_flags, dtype=np.uint8)[order]
+        data, message = bytes(self.frame_data), can.Message
+        for t, ident, extended, rx, start, length in zip(
+                (times[order] / 1e9).tolist(), np.frombuffer(self.frame_ids, dtype=np.uint32)[order].tolist(),
+                ((flags & FLAG_EXTENDED) != 0).tolist(), ((flags & FLAG_RX) != 0).tolist(), starts,
+                lengths[order].tolist()):
+            yield message(timestamp=t, arbitration_id=ident, is_extended_id=extended, is_rx=rx, dlc=length,
+                          data=data[start:start + length], channel=0)
 
 
 def can_message(log_time_ns: int, message: dict):
