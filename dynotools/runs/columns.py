@@ -16,6 +16,7 @@ from __future__ import annotations
 import base64
 import functools
 import math
+import operator
 from array import array
 from dataclasses import dataclass
 
@@ -105,14 +106,28 @@ class RunColumns:
             self._add_frames(log_times_ns, messages)
         elif topic in self.times:
             self.times[topic].extend(log_times_ns)
-            for channel in self._by_topic[topic]:
-                values = [m.get(channel.field, NAN) for m in messages]
+            channels = self._by_topic[topic]
+            for channel, values in zip(channels, self._field_values(channels, messages)):
                 try:
                     self.values[channel].extend(values)
                 except TypeError:      # None, a string: not a number
                     self.values[channel].extend(_number(v) for v in values)
         elif topic == EVENTS_TOPIC:
             self.events.extend((t, m.get("level", 0), m.get("message", "")) for t, m in zip(log_times_ns, messages))
+
+    @staticmethod
+    def _field_values(channels, messages):
+        """The values of each channel's field in ``messages`` (NaN where a message lacks it): taken with
+        one ``itemgetter`` per message when every message has every field (a dynotools log), else field by
+        field."""
+        fields = [channel.field for channel in channels]
+        if not messages:
+            return [[] for _ in fields]
+        try:
+            rows = list(map(operator.itemgetter(*fields), messages))
+        except KeyError:
+            return [[m.get(name, NAN) for m in messages] for name in fields]
+        return list(zip(*rows)) if len(fields) > 1 else [rows]
 
     def _add_frames(self, log_times_ns, messages) -> None:
         texts = [m.get("data", "") for m in messages]
