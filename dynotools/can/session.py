@@ -15,6 +15,7 @@ from ..cycle import format_cycle_csv
 from ..errors import InputError, LogWriteError
 from ..runs import CYCLE_ATTACHMENT, INFO, Recorder
 from ..runs.schema import PROCEDURE_ATTACHMENT
+from ..runs.targetview import TargetView
 from ..units import KMH_PER_MPS
 from .procedure import run_procedure
 from .replay import ReplayOptions, ReplayState, StopRequest, run_replay
@@ -88,7 +89,8 @@ def replay_cycle(bus, protocol, cycle, options: ReplayOptions | None = None, log
         metadata["procedure"] = procedure.as_dict()
         attachments.append((PROCEDURE_ATTACHMENT, "application/toml", Path(procedure.source).read_bytes()))
     sinks = [sink for sink in (live, *sinks) if sink is not None]
-    recorder = (Recorder(log_path, metadata, attachments, sinks=sinks, overwrite=overwrite)
+    views = [TargetView(cycle, options.band, options.look_ahead_s)]   # the driver's view, in log and live view
+    recorder = (Recorder(log_path, metadata, attachments, sinks=sinks, overwrite=overwrite, views=views)
                 if (log_path or sinks) else None)
     result, failed = None, False
     try:
