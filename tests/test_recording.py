@@ -61,7 +61,9 @@ def test_log_is_chunked_zstd_with_json_schemas(tmp_path):
     frame_schema = json.loads(schemas["dynotools.CanFrame"].data)
     assert frame_schema["properties"]["data"]["contentEncoding"] == "base64"
     assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-    assert {c.topic for c in summary.channels.values()} == set(rec.TOPIC_SCHEMAS)
+    # a channel is written with its topic's first message: the four topics of a run (no procedure events)
+    assert {c.topic for c in summary.channels.values()} == {rec.SETPOINT_TOPIC, rec.FEEDBACK_TOPIC,
+                                                           rec.FRAMES_TOPIC, rec.EVENTS_TOPIC}
 
 
 def test_a_crash_loses_at_most_the_last_flush_interval(tmp_path):
