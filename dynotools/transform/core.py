@@ -14,7 +14,7 @@ import numpy as np
 
 from ..cycle import KMH_PER_MPS, Cycle, format_cycle_csv, load_cycle, parse_cycle_text
 from ..errors import TransformError
-from ..measures import IDLE, MODE_NAMES, compute_measures, operating_modes
+from ..measures import COAST, IDLE, MODE_NAMES, coast_speed_mps, compute_measures, operating_modes
 from ..physics import grade_force_n
 from ..vehicle import load_vehicle
 from .model import build_model
@@ -27,6 +27,10 @@ SPEED_DECIMALS = 6
 FIXED_TOL_KMH = 10.0 ** -SPEED_DECIMALS
 #: relative slack on the P_max bound and the speed bound in the checks
 BOUND_REL_TOL = 1e-6
+#: a coast sample of the written cycle lies this close to its coasting speed, m/s: the NLP holds it on
+#: v_coast (an equality, :func:`dynotools.transform.model.mode_rows`) and the file's rounding of v_k and
+#: v_{k-1} moves it by < 3e-7 m/s
+COAST_BOUNDARY_TOL_MPS = 1e-6
 
 @dataclass
 class TransformResult:
@@ -260,6 +264,14 @@ def similarity(original: Cycle, new: Cycle, modes) -> dict:
     }
 
 
+def _coast_offsets_mps(cycle: Cycle, vehicle, coast_mask) -> np.ndarray:
+    """v_k - v_coast(v_{k-1}) (eq. 19, on grade_k) at the samples of ``coast_mask``, m/s."""
+    v = cycle.speed_mps
+    v_prev = np.concatenate(([v[0]], v[:-1]))
+    v_coast = coast_speed_mps(v_prev, cycle.dt_s, vehicle, cycle.grade if cycle.has_grade else 0.0)
+    return (v - v_coast)[np.asarray(coast_mask, dtype=bool)]
+
+
 def compute_distance_m(cycle: Cycle) -> float:
     """Trapezoidal distance, m (as in measures)."""
     v = cycle.speed_mps
@@ -294,6 +306,10 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
         not changed.any(), int(changed.sum()), 0, "samples",
         "all modes kept" if not changed.any() else
         f"{int(changed.sum())} sample(s) changed mode at {format_ranges(time_ranges(t, changed))}")
+    coast_off = _coast_offsets_mps(written, vehicle, problem.target_modes == COAST)
+    worst_c = float(np.max(np.abs(coast_off), initial=0.0))
+    checks["coast_on_boundary"] = _check(worst_c <= COAST_BOUNDARY_TOL_MPS, worst_c, COAST_BOUNDARY_TOL_MPS, "m/s",
+                                         f"{coast_off.size} coast samples, largest |v - v_coast| {worst_c:.3g} m/s")
     excess = accel_excess_mps2(written.speed_mps, dt, vehicle)
     worst_a = float(excess.max())
     k = int(np.argmax(excess))

@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from .. import physics
-from ..measures import BRAKE, COAST, COAST_TOLERANCE_MPS, IDLE, TRACTION, braking_interval_mask
+from ..measures import BRAKE, COAST, IDLE, TRACTION, braking_interval_mask
 from .problem import LIMIT_MARGIN_MPS, P_MAX_MARGIN_REL_S, Problem
 
 #: the symbolic type: MX keeps each vector operation one node (SX would make one per sample)
@@ -165,8 +165,19 @@ def coast_speed_parts(problem: Problem, a):
 
 def mode_rows(problem: Problem, v) -> Block:
     """Keep every moving sample's mode, eqs. (20)-(21), with a margin on both sides:
-    traction v_k - v_coast(v_{k-1}) >= margin; brake <= -margin; coast |.| <= tol/2, with v_coast
-    the smooth rational form of eq. (19) on the cycle's grade (:func:`coast_speed_parts`).
+    traction v_k - v_coast(v_{k-1}) >= margin; brake <= -margin; coast v_k - v_coast(v_{k-1}) = 0, with
+    v_coast the smooth rational form of eq. (19) on the cycle's grade (:func:`coast_speed_parts`).
+
+    A coast sample is an equality row, not a band of the coast tolerance: a coast sample *is* the
+    coasting speed (F = 0, eq. (19)), so it is put on it, and IPOPT holds it there to its constraint
+    tolerance (1e-10 m/s). The written file then puts it within the file's rounding of v_coast (about
+    3e-7 m/s: 1.4e-7 m/s on v_k and on v_{k-1}), so a classification with any tolerance from 1e-6 m/s up
+    finds the same coast set, and the same alpha, beta, gamma, as the report (docs/method.md, section 5).
+    A band left the sample anywhere within +-5e-5 m/s of v_coast, where a stricter classifier counts it
+    as traction or brake. The equality is preferred to moving the coast samples onto v_coast after the
+    solve: the solver then reaches the measure targets with the coast samples where they end up, while a
+    projection would shift every later sample of a coasting run, and with them the measures and the
+    neighbouring mode and a_max rows, after the solve had balanced them.
 
     The first sample needs no row: its predecessor is itself, so its mode does not depend on another
     sample (on the flat v_coast(v) < v for v > 0: traction)."""
@@ -182,8 +193,8 @@ def mode_rows(problem: Problem, v) -> Block:
     ub = np.full(n - 1, np.inf)
     lb[modes == TRACTION] = problem.mode_margin_mps
     ub[modes == BRAKE] = -problem.mode_margin_mps
-    lb[modes == COAST] = -0.5 * COAST_TOLERANCE_MPS
-    ub[modes == COAST] = 0.5 * COAST_TOLERANCE_MPS
+    lb[modes == COAST] = 0.0
+    ub[modes == COAST] = 0.0
     return Block("modes", "operating modes kept (eqs. 20-21)", diff[rows.tolist()],
                  _local_jacobian(rows, d_prev, 1.0, n), lb[rows], ub[rows], problem.cycle.time_s[1:][rows], "m/s",
                  hess=lambda lam: _local_hessian(rows, lam, h_pp, None, None, n))
@@ -239,7 +250,6 @@ def measure_rows(problem: Problem, v) -> list:
         (sum_{k>=1} w_k (v_k^2 - v_{k-1}^2)/2 - gamma* dt sum v) / (gamma* dt S0) = 0
                                                                    grad ((w_k - w_{k+1}) v_k - gamma* dt)/(...)
     """
-    n = problem.cycle.n
     dt = problem.cycle.dt_s
     w = (problem.target_modes == TRACTION).astype(float)
     s0 = float(np.sum(problem.v_start))
