@@ -19,6 +19,8 @@ and may carry optional columns after the speed, in any order:
   (:func:`grade_from_altitude`). A file has ``grade_pct`` or ``altitude_m``, not both.
 
 A built-in name (``nedc``, ``nedc_1220``, ``ftp75``, ``wltc_class3b``, ...) works wherever a path does.
+A file whose first column is ``distance_m`` is a distance-based cycle (speed against distance, with
+stops), converted to time by :mod:`dynotools.distance_cycle`.
 """
 
 from __future__ import annotations
@@ -495,6 +497,10 @@ def parse_cycle_text(text: str, path: str = "<string>", resample_dt_s: float | N
         _fail(path, None, "empty file (expected a header 'time_s,speed_kmh' and at least 3 rows)")
     if "\x00" in text:
         _fail(path, text[:text.index("\x00")].count("\n") + 1, "NUL byte: not a text CSV file")
+    from .distance_cycle import is_distance_based, parse_distance_cycle_text
+
+    if is_distance_based(text):  # distance_m,speed_kmh[,grade_pct][,stop_s]: converted to time
+        return parse_distance_cycle_text(text, path, resample_dt_s, name)
     header, header_line, times, speeds, columns, lines = _read_rows(text, path)
     t_arr = np.asarray(times)
     v_arr = np.asarray(speeds)

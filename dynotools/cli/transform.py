@@ -14,6 +14,7 @@ from ..errors import InputError
 from ..fileio import atomic_write, check_distinct_paths, check_writable
 from ..measures import compute_measures
 from ..transform import transform
+from ..transform.distance import DISTANCE_RANGE_M
 from ..transform.problem import MAX_MODE_MARGIN_MPS, MODE_MARGIN_MPS, REQUIREMENT_RANGE, V_MAX_RANGE_KMH
 from ..transform.segments import load_segment
 from ..vehicle import load_vehicle
@@ -54,6 +55,8 @@ def _check_options(**values) -> None:
             low, high = V_MAX_RANGE_KMH
         elif key == "mode_margin_kmh":
             low, high = MODE_MARGIN_MPS * KMH_PER_MPS, MAX_MODE_MARGIN_MPS * KMH_PER_MPS
+        elif key == "distance_km":
+            low, high = (bound / 1e3 for bound in DISTANCE_RANGE_M)
         else:
             continue
         if value > high or (value < low and not (zero_ok and value == 0)):
@@ -139,6 +142,9 @@ def _summary(report: dict, out_path: str) -> str:
                      "" if dev is None or key == "p_max_w" else f"{dev:+.2e}"])
     lines = [format_table(["measure", "original", "target", "achieved", "deviation %"], rows), ""]
     sim = report["similarity"]
+    if "distance_m" in targets:
+        lines.append(f"distance held: {achieved['distance_m'] / 1000:.6f} km achieved, target "
+                     f"{targets['distance_m'] / 1000:.6f} km ({report['deviations_pct']['distance_m']:+.2e} %)")
     lines.append(f"similarity: RMS speed error {sim['rmsse_kmh']:.2f} km/h, max |dv| {sim['max_abs_dv_kmh']:.2f} km/h, "
                  f"distance {sim['distance_change_pct']:+.2f} %, largest micro-trip peak change "
                  f"{sim['max_abs_peak_change_kmh']:.2f} km/h ({len(sim['micro_trips'])} micro-trips)")
@@ -190,6 +196,10 @@ def _summary(report: dict, out_path: str) -> str:
               help="Keep every moving sample this far from its mode boundary (the coasting speed), km/h "
                    "(default 0.0036). A larger margin, e.g. 0.5, keeps the modes and measures when the cycle "
                    "is driven with small speed errors.")
+@click.option("--distance-km", type=float, metavar="KM",
+              help="Hold the distance of the new cycle at KM km (an equality of the NLP).")
+@click.option("--keep-distance", is_flag=True,
+              help="Hold the distance of the new cycle at CYCLE's own (else it drifts with the targets).")
 @click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
               help="Write the transformed cycle here (CSV time_s,speed_kmh). Written only on success.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False),
@@ -200,7 +210,8 @@ def _summary(report: dict, out_path: str) -> str:
 @json_option()
 def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p_avg_kw, p_max_kw, e_recup_mj,
                       e_recup_change, insert_specs, keep_specs, decel_max, v_max_kmh, objective, proximity_weight,
-                      mode_margin_kmh, out_path, report_path, plot_path, quiet, as_json):
+                      mode_margin_kmh, distance_km, keep_distance, out_path, report_path, plot_path, quiet,
+                      as_json):
     """Transform CYCLE into an equivalent cycle (Nyberg, Frisk, Nielsen, IEEE TVT 2017).
 
     The speeds change so that the chosen measures reach their targets while every sample keeps its
@@ -220,9 +231,11 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         raise InputError("--like takes alpha, beta and gamma from CYCLE2: give either --like or --alpha/--beta/--gamma")
     if e_recup_mj is not None and e_recup_change is not None:
         raise InputError("give either --e-recup-mj or --e-recup-change, not both")
+    if distance_km is not None and keep_distance:
+        raise InputError("give either --distance-km or --keep-distance, not both")
     _check_options(alpha=alpha, beta=beta, gamma=gamma, p_avg_kw=p_avg_kw, p_max_kw=p_max_kw,
                    e_recup_mj=e_recup_mj, decel_max=decel_max, v_max_kmh=v_max_kmh,
-                   mode_margin_kmh=mode_margin_kmh, proximity_weight=proximity_weight)
+                   mode_margin_kmh=mode_margin_kmh, proximity_weight=proximity_weight, distance_km=distance_km)
     check_distinct_paths(inputs=[("CYCLE", cycle_spec), ("--like", like_spec), ("--vehicle", vehicle_spec)]
                          + [("--insert", text.rpartition("@")[0]) for text in insert_specs],
                          outputs={"-o": out_path, "--report": report_path, "--plot": plot_path})
@@ -243,7 +256,8 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max,
         v_max_mps=None if v_max_kmh is None else v_max_kmh / 3.6, objective=objective,
         proximity_weight=proximity_weight,
-        mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet))
+        mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet),
+        distance_m=None if distance_km is None else distance_km * 1e3, keep_distance=keep_distance)
     for warning in result.warnings:
         click.echo(f"dynotools: warning: {warning}", err=True)
     with atomic_write(out_path) as handle:

@@ -17,6 +17,7 @@ from ..errors import TransformError
 from ..measures import COAST, IDLE, MODE_NAMES, coast_speed_mps, compute_measures, operating_modes
 from ..physics import grade_force_n
 from ..vehicle import load_vehicle
+from .distance import requirement_label as distance_label
 from .model import build_model
 from .problem import (ACCEL_CHECK_TOL_MPS2, MEASURE_TOL_PCT, Problem, accel_excess_mps2, build_problem,
                       format_ranges, time_ranges)
@@ -84,7 +85,7 @@ class TransformResult:
 def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p_avg_w=None, p_max_w=None,
               e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None, v_max_mps=None, objective="similar",
               start=None, reference=None, proximity_weight=None, mode_margin_mps=None, progress=None,
-              strict=True, name=None) -> TransformResult:
+              strict=True, name=None, distance_m=None, keep_distance=False) -> TransformResult:
     """Transform ``cycle`` into an equivalent one for ``vehicle`` (Nyberg et al., IEEE TVT 2017, Sec. VI).
 
     Parameters (SI units)
@@ -101,6 +102,9 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     start : initial guess (Cycle or array on the cycle's grid); also the proximity reference unless
         ``reference`` is given. A perturbed ``start`` gives a distinct variant.
     proximity_weight : weight w of the proximity term (default 0.1).
+    distance_m : the distance the new cycle must have (m), an equality row of the NLP; keep_distance :
+        hold the source cycle's distance instead (:mod:`dynotools.transform.distance`). Without either
+        the distance is free and drifts (5-15 % on the paper's problems).
     mode_margin_mps : distance (m/s) every moving sample keeps from its mode boundary v = v_coast
         (default 1e-3). A transformed cycle tends to run along the boundaries; a larger margin (e.g.
         0.1 m/s) keeps its modes, and so its measures, when it is driven with small speed errors.
@@ -117,7 +121,7 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     vehicle = load_vehicle(vehicle)
     requirements = dict(alpha=alpha, beta=beta, gamma=gamma, like=like, p_avg_w=p_avg_w, p_max_w=p_max_w,
                         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max_mps2,
-                        v_max_mps=v_max_mps)
+                        v_max_mps=v_max_mps, distance_m=distance_m, keep_distance=keep_distance)
     settings = dict(objective=objective, start=start, reference=reference, proximity_weight=proximity_weight,
                     mode_margin_mps=mode_margin_mps)
     problem = build_problem(cycle, vehicle, **requirements, **settings)
@@ -170,6 +174,8 @@ def _optional_requirements(problem: Problem, requirements: dict):
         out.append((f"P_avg = {targets['p_avg_w'] / 1000:g} kW", {"p_avg_w": None}))
     if "e_recup_j" in targets:
         out.append((f"E_recup = {targets['e_recup_j'] / 1e6:.6g} MJ", {"e_recup_j": None}))
+    if "distance_m" in targets:
+        out.append((distance_label(targets["distance_m"]), {"distance_m": None, "keep_distance": False}))
     if problem.decel_max_mps2 is not None:
         out.append((f"maximum deceleration {problem.decel_max_mps2:g} m/s^2", {"decel_max_mps2": None}))
     if requirements.get("v_max_mps") is not None:
@@ -288,7 +294,7 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
     targets = problem.targets
     checks = {}
     deviations = {}
-    for key in ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j"):
+    for key in ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "distance_m"):
         if key not in targets:
             continue
         target = targets[key]

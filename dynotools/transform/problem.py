@@ -16,6 +16,7 @@ from ..errors import InputError, TransformError
 from ..measures import IDLE, Measures, compute_measures, interval_power_w, operating_modes
 from ..physics import coast_tan_form_holds
 from ..vehicle import PLAUSIBLE_RANGES, Vehicle
+from .distance import distance_target_m
 from .segments import load_segment
 
 #: margin (m/s) kept from the mode boundary v_i = v_coast on both sides, so that a
@@ -183,8 +184,9 @@ def _finite_time(value, what) -> float:
 def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamma=None, like=None,
                   p_avg_w=None, p_max_w=None, e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None,
                   v_max_mps=None, objective="similar", start=None, reference=None,
-                  proximity_weight=None, mode_margin_mps=None) -> Problem:
-    """Check the inputs and set up the problem (targets, fixed samples, modes, bounds)."""
+                  proximity_weight=None, mode_margin_mps=None, distance_m=None, keep_distance=False) -> Problem:
+    """Check the inputs and set up the problem (targets, fixed samples, modes, bounds); ``distance_m`` or
+    ``keep_distance`` hold the distance (:func:`dynotools.transform.distance.distance_target_m`)."""
     if mode_margin_mps is None:
         mode_margin_mps = MODE_MARGIN_MPS
     if not (MODE_MARGIN_MPS <= mode_margin_mps <= MAX_MODE_MARGIN_MPS):
@@ -343,6 +345,9 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         k = int(np.flatnonzero(crossed)[0])
         raise InputError(f"the maximum speed {upper[k] * KMH_PER_MPS:g} km/h is below the {lower[k] * KMH_PER_MPS:g} "
                          f"km/h a moving sample keeps (t = {t[k]:g} s)")
+    distance_target = distance_target_m(cycle, upper, distance_m, keep_distance)
+    if distance_target is not None:
+        targets["distance_m"] = distance_target
 
     def _trace(value, what):
         if value is None:
