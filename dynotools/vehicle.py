@@ -158,11 +158,67 @@ class Vehicle:
             "source": self.source,
         }
 
+    def powertrain_limits(self) -> "PowertrainLimits":
+        """The force, power and brake limits the vehicle drives with (:func:`powertrain_limits`)."""
+        return powertrain_limits(self)
+
     def replace(self, **changes) -> "Vehicle":
         """A copy with some fields changed."""
         values = {f: getattr(self, f) for f in self.__dataclass_fields__}
         values.update(changes)
         return Vehicle(**values)
+
+
+@dataclass(frozen=True)
+class PowertrainLimits:
+    """What the powertrain and the brakes can do at the wheels (SI): the tractive force is at most
+    ``min(max_tractive_force_n, max_power_w / v)``, the brake force at most ``max_brake_force_n``.
+    ``derived`` names the limits the vehicle file leaves out (:func:`powertrain_limits`)."""
+
+    max_tractive_force_n: float
+    max_power_w: float
+    max_brake_force_n: float
+    derived: tuple = ()
+
+
+def implied_max_power_w(vehicle: Vehicle) -> float:
+    """Largest wheel power the vehicle's a_max law asks for, W: max over v of (m_eff a_max(v) + F_road(v)) v,
+    with m_eff = rotating_inertia_factor * mass_kg (on a grid of 2001 speeds up to v_max, or up to the
+    a_max table's last speed but at least 200 km/h).
+
+    The power limit of a vehicle file without ``rated_power_kw``.
+    """
+    v_top = vehicle.v_max_mps or max(vehicle.a_max.speed_mps[-1], 200.0 / KMH_PER_MPS)
+    v = np.linspace(0.0, v_top, 2001)
+    m_eff = vehicle.rotating_inertia_factor * vehicle.mass_kg
+    return float(np.max((m_eff * vehicle.a_max(v) + vehicle.road_load_n(v)) * v))
+
+
+def powertrain_limits(vehicle: Vehicle) -> PowertrainLimits:
+    """The vehicle's wheel-force limits, with the ones its file leaves out derived:
+
+    - tractive force: ``max_tractive_force_n``, else ``m_eff a_max(0) + f0`` (the launch its a_max law
+      asks for), N;
+    - power: ``rated_power_kw`` (at the wheels), else :func:`implied_max_power_w`, W;
+    - brake force: ``max_brake_force_n``, else ``m g`` (1 g), N.
+
+    These are the limits of the driver+vehicle FMU (:func:`dynotools.fmu.runtime.vehicle_parameters`)
+    and of ``transform``'s drivable rows (:mod:`dynotools.transform.drivable`).
+    """
+    derived = []
+    force = vehicle.max_tractive_force_n
+    if force is None:
+        force = vehicle.rotating_inertia_factor * vehicle.mass_kg * float(vehicle.a_max(0.0)) + vehicle.f0_n
+        derived.append("max_tractive_force_n")
+    power = vehicle.rated_power_w
+    if power is None:
+        power = implied_max_power_w(vehicle)
+        derived.append("max_power_w")
+    brake = vehicle.max_brake_force_n
+    if brake is None:
+        brake = vehicle.mass_kg * G_MPS2
+        derived.append("max_brake_force_n")
+    return PowertrainLimits(float(force), float(power), float(brake), tuple(derived))
 
 
 def physical_vehicle(name, mass_kg, cd, frontal_area_m2, cr, air_density_kg_per_m3=1.29, g_mps2=G_MPS2,

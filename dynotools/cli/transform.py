@@ -200,6 +200,10 @@ def _summary(report: dict, out_path: str) -> str:
               help="Hold the distance of the new cycle at KM km (an equality of the NLP).")
 @click.option("--keep-distance", is_flag=True,
               help="Hold the distance of the new cycle at CYCLE's own (else it drifts with the targets).")
+@click.option("--drivable", is_flag=True,
+              help="Also bound the wheel force, power and brake force by the vehicle's limits (rated power, "
+                   "max_tractive_force_n, max_brake_force_n; 5 % kept in reserve), so that `simulate` can "
+                   "drive the result.")
 @click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
               help="Write the transformed cycle here (CSV time_s,speed_kmh). Written only on success.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False),
@@ -210,8 +214,8 @@ def _summary(report: dict, out_path: str) -> str:
 @json_option()
 def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p_avg_kw, p_max_kw, e_recup_mj,
                       e_recup_change, insert_specs, keep_specs, decel_max, v_max_kmh, objective, proximity_weight,
-                      mode_margin_kmh, distance_km, keep_distance, out_path, report_path, plot_path, quiet,
-                      as_json):
+                      mode_margin_kmh, distance_km, keep_distance, drivable, out_path, report_path, plot_path,
+                      quiet, as_json):
     """Transform CYCLE into an equivalent cycle (Nyberg, Frisk, Nielsen, IEEE TVT 2017).
 
     The speeds change so that the chosen measures reach their targets while every sample keeps its
@@ -257,7 +261,8 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         v_max_mps=None if v_max_kmh is None else v_max_kmh / 3.6, objective=objective,
         proximity_weight=proximity_weight,
         mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet),
-        distance_m=None if distance_km is None else distance_km * 1e3, keep_distance=keep_distance)
+        distance_m=None if distance_km is None else distance_km * 1e3, keep_distance=keep_distance,
+        drivable=drivable)
     for warning in result.warnings:
         click.echo(f"dynotools: warning: {warning}", err=True)
     with atomic_write(out_path) as handle:

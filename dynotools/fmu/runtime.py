@@ -27,10 +27,8 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import FmuError, InputError
-from ..vehicle import G_MPS2, Vehicle
+from ..vehicle import Vehicle, powertrain_limits
 
 INPUT_ROLES = ("v_ref", "a_ref", "driver_enable")
 OUTPUT_ROLES = ("v", "a", "s", "F_wheel", "P_wheel", "pedal_acc", "pedal_brake")
@@ -62,31 +60,16 @@ _FMI_STATUS = {0: "OK", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "
 
 # --------------------------------------------------------------------------------------------- parameters
 
-def implied_max_power_w(vehicle: Vehicle) -> float:
-    """Largest wheel power the vehicle's a_max law asks for, W: max over v of (m_eff a_max(v) + F_road(v)) v.
-
-    Used as the power limit of a vehicle file without ``rated_power_kw``.
-    """
-    v_top = vehicle.v_max_mps or max(vehicle.a_max.speed_mps[-1], 200.0 / 3.6)
-    v = np.linspace(0.0, v_top, 2001)
-    m_eff = vehicle.rotating_inertia_factor * vehicle.mass_kg
-    return float(np.max((m_eff * vehicle.a_max(v) + vehicle.road_load_n(v)) * v))
-
-
 def vehicle_parameters(vehicle: Vehicle) -> dict[str, float]:
     """DriverVehicle FMU parameters (name -> SI value) of a vehicle.
 
-    Road load and mass are taken as they are. Limits the vehicle file leaves out are derived:
-    tractive force ``m_eff a_max(0) + f0`` (the launch the a_max law asks for), power
-    :func:`implied_max_power_w`, brake force ``m g`` (1 g). The driver parameters keep the FMU's
-    start values (``driver_tau_s`` 0.5 s, ``driver_ti_s`` 4 s, ...) unless set with ``--param``.
+    Road load and mass are taken as they are. Limits the vehicle file leaves out are derived by
+    :func:`dynotools.vehicle.powertrain_limits`: tractive force ``m_eff a_max(0) + f0`` (the launch the
+    a_max law asks for), power :func:`~dynotools.vehicle.implied_max_power_w`, brake force ``m g`` (1 g).
+    The driver parameters keep the FMU's start values (``driver_tau_s`` 0.5 s, ``driver_ti_s`` 4 s, ...) unless set with ``--param``.
     """
-    m_eff = vehicle.rotating_inertia_factor * vehicle.mass_kg
-    force = vehicle.max_tractive_force_n
-    if force is None:
-        force = m_eff * float(vehicle.a_max(0.0)) + vehicle.f0_n
-    power = vehicle.rated_power_w if vehicle.rated_power_w is not None else implied_max_power_w(vehicle)
-    brake = vehicle.max_brake_force_n if vehicle.max_brake_force_n is not None else vehicle.mass_kg * G_MPS2
+    limits = powertrain_limits(vehicle)
+    force, power, brake = limits.max_tractive_force_n, limits.max_power_w, limits.max_brake_force_n
     return {
         "mass_kg": float(vehicle.mass_kg),
         "rotating_inertia_factor": float(vehicle.rotating_inertia_factor),

@@ -18,6 +18,7 @@ from ..measures import COAST, IDLE, MODE_NAMES, coast_speed_mps, compute_measure
 from ..physics import grade_force_n
 from ..vehicle import load_vehicle
 from .distance import requirement_label as distance_label
+from .drivable import drivable_checks, drivable_label
 from .model import build_model
 from .problem import (ACCEL_CHECK_TOL_MPS2, MEASURE_TOL_PCT, Problem, accel_excess_mps2, build_problem,
                       format_ranges, time_ranges)
@@ -85,7 +86,8 @@ class TransformResult:
 def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p_avg_w=None, p_max_w=None,
               e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None, v_max_mps=None, objective="similar",
               start=None, reference=None, proximity_weight=None, mode_margin_mps=None, progress=None,
-              strict=True, name=None, distance_m=None, keep_distance=False) -> TransformResult:
+              strict=True, name=None, distance_m=None, keep_distance=False, drivable=False,
+              drivable_margin=None) -> TransformResult:
     """Transform ``cycle`` into an equivalent one for ``vehicle`` (Nyberg et al., IEEE TVT 2017, Sec. VI).
 
     Parameters (SI units)
@@ -105,6 +107,8 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     distance_m : the distance the new cycle must have (m), an equality row of the NLP; keep_distance :
         hold the source cycle's distance instead (:mod:`dynotools.transform.distance`). Without either
         the distance is free and drifts (5-15 % on the paper's problems).
+    drivable : also bound the wheel force, power and brake force by the vehicle's limits, less a reserve
+        of ``drivable_margin`` (default 5 %), so that the FMU check passes (:mod:`dynotools.transform.drivable`).
     mode_margin_mps : distance (m/s) every moving sample keeps from its mode boundary v = v_coast
         (default 1e-3). A transformed cycle tends to run along the boundaries; a larger margin (e.g.
         0.1 m/s) keeps its modes, and so its measures, when it is driven with small speed errors.
@@ -121,7 +125,8 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     vehicle = load_vehicle(vehicle)
     requirements = dict(alpha=alpha, beta=beta, gamma=gamma, like=like, p_avg_w=p_avg_w, p_max_w=p_max_w,
                         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max_mps2,
-                        v_max_mps=v_max_mps, distance_m=distance_m, keep_distance=keep_distance)
+                        v_max_mps=v_max_mps, distance_m=distance_m, keep_distance=keep_distance,
+                        drivable=drivable, drivable_margin=drivable_margin)
     settings = dict(objective=objective, start=start, reference=reference, proximity_weight=proximity_weight,
                     mode_margin_mps=mode_margin_mps)
     problem = build_problem(cycle, vehicle, **requirements, **settings)
@@ -176,6 +181,8 @@ def _optional_requirements(problem: Problem, requirements: dict):
         out.append((f"E_recup = {targets['e_recup_j'] / 1e6:.6g} MJ", {"e_recup_j": None}))
     if "distance_m" in targets:
         out.append((distance_label(targets["distance_m"]), {"distance_m": None, "keep_distance": False}))
+    if problem.drivable is not None:
+        out.append((drivable_label(problem.drivable), {"drivable": False, "drivable_margin": None}))
     if problem.decel_max_mps2 is not None:
         out.append((f"maximum deceleration {problem.decel_max_mps2:g} m/s^2", {"decel_max_mps2": None}))
     if requirements.get("v_max_mps") is not None:
@@ -316,6 +323,8 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
     worst_c = float(np.max(np.abs(coast_off), initial=0.0))
     checks["coast_on_boundary"] = _check(worst_c <= COAST_BOUNDARY_TOL_MPS, worst_c, COAST_BOUNDARY_TOL_MPS, "m/s",
                                          f"{coast_off.size} coast samples, largest |v - v_coast| {worst_c:.3g} m/s")
+    if problem.drivable is not None:
+        checks.update(drivable_checks(written, vehicle, problem.drivable))
     excess = accel_excess_mps2(written.speed_mps, dt, vehicle)
     worst_a = float(excess.max())
     k = int(np.argmax(excess))
@@ -360,6 +369,7 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
             "objective": problem.objective,
             "proximity_weight": problem.proximity_weight,
             "mode_margin_mps": problem.mode_margin_mps,
+            "drivable": None if problem.drivable is None else problem.drivable.describe(),
         },
         "targets": dict(targets),
         "measures": {

@@ -26,6 +26,7 @@ import numpy as np
 from .. import physics
 from ..measures import BRAKE, COAST, IDLE, TRACTION, braking_interval_mask
 from .distance import distance_rows
+from .drivable import drivable_rows
 from .problem import LIMIT_MARGIN_MPS, P_MAX_MARGIN_REL_S, Problem
 
 #: the symbolic type: MX keeps each vector operation one node (SX would make one per sample)
@@ -361,6 +362,7 @@ def build_model(problem: Problem) -> Model:
     blocks.extend(measure_rows(problem, v))
     blocks.extend(power_rows(problem, v))
     blocks.extend(distance_rows(problem, v))
+    blocks.extend(drivable_rows(problem, v))
     blocks = [b for b in blocks if b.size > 0]
     f, grad, bands = objective_parts(problem, v)
     return Model(x=x, speed=v, free=problem.free_index, objective=f, objective_grad=grad, objective_hess=bands,

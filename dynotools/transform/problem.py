@@ -17,6 +17,7 @@ from ..measures import IDLE, Measures, compute_measures, interval_power_w, opera
 from ..physics import coast_tan_form_holds
 from ..vehicle import PLAUSIBLE_RANGES, Vehicle
 from .distance import distance_target_m
+from .drivable import check_fixed_intervals, drivable_limits
 from .segments import load_segment
 
 #: margin (m/s) kept from the mode boundary v_i = v_coast on both sides, so that a
@@ -77,6 +78,8 @@ class Problem:
     proximity_weight: float
     mode_margin_mps: float = MODE_MARGIN_MPS
     warnings: list = field(default_factory=list)
+    #: the powertrain limits of the drivable rows (:mod:`dynotools.transform.drivable`), or None
+    drivable: object = None
 
     @property
     def free_index(self) -> np.ndarray:
@@ -184,9 +187,11 @@ def _finite_time(value, what) -> float:
 def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamma=None, like=None,
                   p_avg_w=None, p_max_w=None, e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None,
                   v_max_mps=None, objective="similar", start=None, reference=None,
-                  proximity_weight=None, mode_margin_mps=None, distance_m=None, keep_distance=False) -> Problem:
+                  proximity_weight=None, mode_margin_mps=None, distance_m=None, keep_distance=False,
+                  drivable=False, drivable_margin=None) -> Problem:
     """Check the inputs and set up the problem (targets, fixed samples, modes, bounds); ``distance_m`` or
-    ``keep_distance`` hold the distance (:func:`dynotools.transform.distance.distance_target_m`)."""
+    ``keep_distance`` hold the distance (:func:`dynotools.transform.distance.distance_target_m`);
+    ``drivable`` bounds the wheel force, power and brake force (:mod:`dynotools.transform.drivable`)."""
     if mode_margin_mps is None:
         mode_margin_mps = MODE_MARGIN_MPS
     if not (MODE_MARGIN_MPS <= mode_margin_mps <= MAX_MODE_MARGIN_MPS):
@@ -367,12 +372,15 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         guess = v_start
     guess = np.clip(np.where(fixed, v_start, guess), lower, upper)
 
+    drivable_bounds = drivable_limits(vehicle, drivable, drivable_margin)
+    check_fixed_intervals(cycle, vehicle, drivable_bounds, v_start, fixed)
     return Problem(
         cycle=cycle, vehicle=vehicle, original=original, v_start=v_start, v_reference=np.asarray(ref, float),
         v_guess=guess, target_modes=target_modes, fixed=fixed, inserted=inserted, kept=kept,
         lower_mps=lower, upper_mps=upper, targets=targets, inserts=insert_list, keep_windows=keep_windows,
         decel_max_mps2=decel_max_mps2, v_max_mps=v_max_mps, objective=objective,
-        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings)
+        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings,
+        drivable=drivable_bounds)
 
 
 def _check_road_load(vehicle: Vehicle) -> None:
