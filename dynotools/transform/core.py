@@ -319,7 +319,9 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
         not changed.any(), int(changed.sum()), 0, "samples",
         "all modes kept" if not changed.any() else
         f"{int(changed.sum())} sample(s) changed mode at {format_ranges(time_ranges(t, changed))}")
-    coast_off = _coast_offsets_mps(written, vehicle, problem.target_modes == COAST)
+    # the coast samples the NLP places (a fixed interval keeps the original's sample, as it was)
+    placed = np.r_[False, ~(problem.fixed[1:] & problem.fixed[:-1])]
+    coast_off = _coast_offsets_mps(written, vehicle, (problem.target_modes == COAST) & placed)
     worst_c = float(np.max(np.abs(coast_off), initial=0.0))
     checks["coast_on_boundary"] = _check(worst_c <= COAST_BOUNDARY_TOL_MPS, worst_c, COAST_BOUNDARY_TOL_MPS, "m/s",
                                          f"{coast_off.size} coast samples, largest |v - v_coast| {worst_c:.3g} m/s")

@@ -3,7 +3,7 @@
 The paper's transformation bounds the acceleration by a_max(v) (eq. 22) only. A vehicle with a weak
 powertrain can have an a_max law it reaches at low speed but not at speed, so a transformed cycle may
 ask for more wheel power than it has: HWFET made NEDC-equivalent for the 30 kW ``weak30kw`` needs
-45 kW, and the driver+vehicle FMU falls 33 km/h behind it (NOT FEASIBLE, RMSSE 5.7 km/h). With
+70 kW, and the driver+vehicle FMU falls 33 km/h behind it (NOT FEASIBLE, RMSSE 5.7 km/h). With
 ``drivable`` the NLP also holds, on every interval [k-1, k] and at both of its ends v_e = v_{k-1}, v_k,
 the wheel force the vehicle needs to follow the interval's constant acceleration a_k = (v_k - v_{k-1})/dt:
 
