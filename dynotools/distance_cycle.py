@@ -44,6 +44,7 @@ import csv
 import io
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -230,8 +231,6 @@ def parse_distance_cycle_text(text: str, path: str = "<string>", dt_s: float | N
     """Parse a distance-based cycle CSV and convert it to time (:func:`distance_to_time`) on a step of
     ``dt_s`` (default :data:`DEFAULT_DT_S`). Raises :class:`~dynotools.errors.CycleFileError` naming the
     file, the line and the fault."""
-    from pathlib import Path
-
     header, columns, lines = _parse_rows(text, path)
     profile = _profile_from_columns(header, columns, lines, path)
     return distance_to_time(profile, DEFAULT_DT_S if dt_s is None else dt_s, name or Path(path).stem, str(path))
