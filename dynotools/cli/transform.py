@@ -15,6 +15,7 @@ from ..fileio import atomic_write, check_distinct_paths, check_writable
 from ..measures import compute_measures
 from ..rde import BINS as RDE_BINS
 from ..transform import transform
+from ..transform.distance import DISTANCE_RANGE_M
 from ..transform.problem import MAX_MODE_MARGIN_MPS, MODE_MARGIN_MPS, REQUIREMENT_RANGE, V_MAX_RANGE_KMH
 from ..transform.rde_targets import summary_lines as rde_summary_lines
 from ..transform.segments import load_segment
@@ -57,6 +58,8 @@ def _check_options(**values) -> None:
             low, high = V_MAX_RANGE_KMH
         elif key == "mode_margin_kmh":
             low, high = MODE_MARGIN_MPS * KMH_PER_MPS, MAX_MODE_MARGIN_MPS * KMH_PER_MPS
+        elif key == "distance_km":
+            low, high = (bound / 1e3 for bound in DISTANCE_RANGE_M)
         else:
             continue
         if value > high or (value < low and not (zero_ok and value == 0)):
@@ -161,6 +164,9 @@ def _summary(report: dict, out_path: str) -> str:
                      "" if dev is None or key == "p_max_w" else f"{dev:+.2e}"])
     lines = [format_table(["measure", "original", "target", "achieved", "deviation %"], rows), ""]
     sim = report["similarity"]
+    if "distance_m" in targets:
+        lines.append(f"distance held: {achieved['distance_m'] / 1000:.6f} km achieved, target "
+                     f"{targets['distance_m'] / 1000:.6f} km ({report['deviations_pct']['distance_m']:+.2e} %)")
     lines.append(f"similarity: RMS speed error {sim['rmsse_kmh']:.2f} km/h, max |dv| {sim['max_abs_dv_kmh']:.2f} km/h, "
                  f"distance {sim['distance_change_pct']:+.2f} %, largest micro-trip peak change "
                  f"{sim['max_abs_peak_change_kmh']:.2f} km/h ({len(sim['micro_trips'])} micro-trips)")
@@ -221,6 +227,14 @@ def _summary(report: dict, out_path: str) -> str:
 @click.option("--rde-dynamics", type=click.Choice(["valid"]),
               help="'valid': the RDE trip-dynamics limits (EU 2016/646 Appendix 7a, as `measures` reports them) "
                    "in every speed bin the cycle has. Every sample keeps its speed bin.")
+@click.option("--distance-km", type=float, metavar="KM",
+              help="Hold the distance of the new cycle at KM km (an equality of the NLP).")
+@click.option("--keep-distance", is_flag=True,
+              help="Hold the distance of the new cycle at CYCLE's own (else it drifts with the targets).")
+@click.option("--drivable", is_flag=True,
+              help="Also bound the wheel force, power and brake force by the vehicle's limits (rated power, "
+                   "max_tractive_force_n, max_brake_force_n; 5 % kept in reserve), so that `simulate` can "
+                   "drive the result.")
 @click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
               help="Write the transformed cycle here (CSV time_s,speed_kmh). Written only on success.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False),
@@ -231,7 +245,8 @@ def _summary(report: dict, out_path: str) -> str:
 @json_option()
 def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p_avg_kw, p_max_kw, e_recup_mj,
                       e_recup_change, insert_specs, keep_specs, decel_max, v_max_kmh, objective, proximity_weight,
-                      mode_margin_kmh, va_pos95_specs, rpa_specs, rde_dynamics, out_path, report_path, plot_path,
+                      mode_margin_kmh, va_pos95_specs, rpa_specs, rde_dynamics, distance_km, keep_distance,
+                      drivable, out_path, report_path, plot_path,
                       quiet, as_json):
     """Transform CYCLE into an equivalent cycle (Nyberg, Frisk, Nielsen, IEEE TVT 2017).
 
@@ -256,9 +271,11 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         raise InputError("--like takes alpha, beta and gamma from CYCLE2: give either --like or --alpha/--beta/--gamma")
     if e_recup_mj is not None and e_recup_change is not None:
         raise InputError("give either --e-recup-mj or --e-recup-change, not both")
+    if distance_km is not None and keep_distance:
+        raise InputError("give either --distance-km or --keep-distance, not both")
     _check_options(alpha=alpha, beta=beta, gamma=gamma, p_avg_kw=p_avg_kw, p_max_kw=p_max_kw,
                    e_recup_mj=e_recup_mj, decel_max=decel_max, v_max_kmh=v_max_kmh,
-                   mode_margin_kmh=mode_margin_kmh, proximity_weight=proximity_weight)
+                   mode_margin_kmh=mode_margin_kmh, proximity_weight=proximity_weight, distance_km=distance_km)
     check_distinct_paths(inputs=[("CYCLE", cycle_spec), ("--like", like_spec), ("--vehicle", vehicle_spec)]
                          + [("--insert", text.rpartition("@")[0]) for text in insert_specs],
                          outputs={"-o": out_path, "--report": report_path, "--plot": plot_path})
@@ -282,7 +299,9 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         v_max_mps=None if v_max_kmh is None else v_max_kmh / 3.6, objective=objective,
         proximity_weight=proximity_weight,
         mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet),
-        va_pos95_max_m2ps3=va_pos95_max, rpa_min_mps2=rpa_min, rde_valid=rde_dynamics == "valid")
+        va_pos95_max_m2ps3=va_pos95_max, rpa_min_mps2=rpa_min, rde_valid=rde_dynamics == "valid",
+        distance_m=None if distance_km is None else distance_km * 1e3, keep_distance=keep_distance,
+        drivable=drivable)
     for warning in result.warnings:
         click.echo(f"dynotools: warning: {warning}", err=True)
     with atomic_write(out_path) as handle:

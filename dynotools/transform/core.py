@@ -14,9 +14,11 @@ import numpy as np
 
 from ..cycle import KMH_PER_MPS, Cycle, format_cycle_csv, load_cycle, parse_cycle_text
 from ..errors import TransformError
-from ..measures import IDLE, MODE_NAMES, compute_measures, operating_modes
+from ..measures import COAST, IDLE, MODE_NAMES, coast_speed_mps, compute_measures, operating_modes
 from ..physics import grade_force_n
 from ..vehicle import load_vehicle
+from .distance import requirement_label as distance_label
+from .drivable import drivable_checks, drivable_label
 from .model import build_model
 from .problem import (ACCEL_CHECK_TOL_MPS2, MEASURE_TOL_PCT, Problem, accel_excess_mps2, build_problem,
                       format_ranges, time_ranges)
@@ -28,6 +30,10 @@ SPEED_DECIMALS = 6
 FIXED_TOL_KMH = 10.0 ** -SPEED_DECIMALS
 #: relative slack on the P_max bound and the speed bound in the checks
 BOUND_REL_TOL = 1e-6
+#: a coast sample of the written cycle lies this close to its coasting speed, m/s: the NLP holds it on
+#: v_coast (an equality, :func:`dynotools.transform.model.mode_rows`) and the file's rounding of v_k and
+#: v_{k-1} moves it by < 3e-7 m/s
+COAST_BOUNDARY_TOL_MPS = 1e-6
 
 @dataclass
 class TransformResult:
@@ -82,7 +88,8 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
               e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None, v_max_mps=None, objective="similar",
               start=None, reference=None, proximity_weight=None, mode_margin_mps=None, progress=None,
               strict=True, name=None, va_pos95_max_m2ps3=None, rpa_min_mps2=None,
-              rde_valid=False) -> TransformResult:
+              rde_valid=False, distance_m=None, keep_distance=False, drivable=False,
+              drivable_margin=None) -> TransformResult:
     """Transform ``cycle`` into an equivalent one for ``vehicle`` (Nyberg et al., IEEE TVT 2017, Sec. VI).
 
     Parameters (SI units)
@@ -99,6 +106,11 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     start : initial guess (Cycle or array on the cycle's grid); also the proximity reference unless
         ``reference`` is given. A perturbed ``start`` gives a distinct variant.
     proximity_weight : weight w of the proximity term (default 0.1).
+    distance_m : the distance the new cycle must have (m), an equality row of the NLP; keep_distance :
+        hold the source cycle's distance instead (:mod:`dynotools.transform.distance`). Without either
+        the distance is free and drifts (5-15 % on the paper's problems).
+    drivable : also bound the wheel force, power and brake force by the vehicle's limits, less a reserve
+        of ``drivable_margin`` (default 5 %), so that the FMU check passes (:mod:`dynotools.transform.drivable`).
     mode_margin_mps : distance (m/s) every moving sample keeps from its mode boundary v = v_coast
         (default 1e-3). A transformed cycle tends to run along the boundaries; a larger margin (e.g.
         0.1 m/s) keeps its modes, and so its measures, when it is driven with small speed errors.
@@ -122,7 +134,9 @@ def transform(cycle, vehicle, *, alpha=None, beta=None, gamma=None, like=None, p
     vehicle = load_vehicle(vehicle)
     requirements = dict(alpha=alpha, beta=beta, gamma=gamma, like=like, p_avg_w=p_avg_w, p_max_w=p_max_w,
                         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max_mps2,
-                        v_max_mps=v_max_mps, rde=rde_request(va_pos95_max_m2ps3, rpa_min_mps2, rde_valid))
+                        v_max_mps=v_max_mps, rde=rde_request(va_pos95_max_m2ps3, rpa_min_mps2, rde_valid),
+                        distance_m=distance_m, keep_distance=keep_distance,
+                        drivable=drivable, drivable_margin=drivable_margin)
     settings = dict(objective=objective, start=start, reference=reference, proximity_weight=proximity_weight,
                     mode_margin_mps=mode_margin_mps)
     problem = build_problem(cycle, vehicle, **requirements, **settings)
@@ -175,6 +189,10 @@ def _optional_requirements(problem: Problem, requirements: dict):
         out.append((f"P_avg = {targets['p_avg_w'] / 1000:g} kW", {"p_avg_w": None}))
     if "e_recup_j" in targets:
         out.append((f"E_recup = {targets['e_recup_j'] / 1e6:.6g} MJ", {"e_recup_j": None}))
+    if "distance_m" in targets:
+        out.append((distance_label(targets["distance_m"]), {"distance_m": None, "keep_distance": False}))
+    if problem.drivable is not None:
+        out.append((drivable_label(problem.drivable), {"drivable": False, "drivable_margin": None}))
     if problem.decel_max_mps2 is not None:
         out.append((f"maximum deceleration {problem.decel_max_mps2:g} m/s^2", {"decel_max_mps2": None}))
     if requirements.get("v_max_mps") is not None:
@@ -269,6 +287,14 @@ def similarity(original: Cycle, new: Cycle, modes) -> dict:
     }
 
 
+def _coast_offsets_mps(cycle: Cycle, vehicle, coast_mask) -> np.ndarray:
+    """v_k - v_coast(v_{k-1}) (eq. 19, on grade_k) at the samples of ``coast_mask``, m/s."""
+    v = cycle.speed_mps
+    v_prev = np.concatenate(([v[0]], v[:-1]))
+    v_coast = coast_speed_mps(v_prev, cycle.dt_s, vehicle, cycle.grade if cycle.has_grade else 0.0)
+    return (v - v_coast)[np.asarray(coast_mask, dtype=bool)]
+
+
 def compute_distance_m(cycle: Cycle) -> float:
     """Trapezoidal distance, m (as in measures)."""
     v = cycle.speed_mps
@@ -285,7 +311,7 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
     targets = problem.targets
     checks = {}
     deviations = {}
-    for key in ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j"):
+    for key in ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "distance_m"):
         if key not in targets:
             continue
         target = targets[key]
@@ -303,6 +329,14 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
         not changed.any(), int(changed.sum()), 0, "samples",
         "all modes kept" if not changed.any() else
         f"{int(changed.sum())} sample(s) changed mode at {format_ranges(time_ranges(t, changed))}")
+    # the coast samples the NLP places (a fixed interval keeps the original's sample, as it was)
+    placed = np.r_[False, ~(problem.fixed[1:] & problem.fixed[:-1])]
+    coast_off = _coast_offsets_mps(written, vehicle, (problem.target_modes == COAST) & placed)
+    worst_c = float(np.max(np.abs(coast_off), initial=0.0))
+    checks["coast_on_boundary"] = _check(worst_c <= COAST_BOUNDARY_TOL_MPS, worst_c, COAST_BOUNDARY_TOL_MPS, "m/s",
+                                         f"{coast_off.size} coast samples, largest |v - v_coast| {worst_c:.3g} m/s")
+    if problem.drivable is not None:
+        checks.update(drivable_checks(written, vehicle, problem.drivable))
     excess = accel_excess_mps2(written.speed_mps, dt, vehicle)
     worst_a = float(excess.max())
     k = int(np.argmax(excess))
@@ -351,6 +385,7 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
             "objective": problem.objective,
             "proximity_weight": problem.proximity_weight,
             "mode_margin_mps": problem.mode_margin_mps,
+            "drivable": None if problem.drivable is None else problem.drivable.describe(),
         },
         "targets": dict(targets),
         "measures": {

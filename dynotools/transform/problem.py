@@ -17,6 +17,8 @@ from ..measures import IDLE, Measures, compute_measures, interval_power_w, opera
 from ..physics import coast_tan_form_holds
 from ..vehicle import PLAUSIBLE_RANGES, Vehicle
 from .rde_targets import plan_rde
+from .distance import distance_target_m
+from .drivable import check_fixed_intervals, drivable_limits
 from .segments import load_segment
 
 #: margin (m/s) kept from the mode boundary v_i = v_coast on both sides, so that a
@@ -79,6 +81,8 @@ class Problem:
     warnings: list = field(default_factory=list)
     #: the RDE trip-dynamics requirements (:class:`~dynotools.transform.rde_targets.RdePlan`), or None
     rde: object = None
+    #: the powertrain limits of the drivable rows (:mod:`dynotools.transform.drivable`), or None
+    drivable: object = None
 
     @property
     def free_index(self) -> np.ndarray:
@@ -186,9 +190,12 @@ def _finite_time(value, what) -> float:
 def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamma=None, like=None,
                   p_avg_w=None, p_max_w=None, e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None,
                   v_max_mps=None, objective="similar", start=None, reference=None,
-                  proximity_weight=None, mode_margin_mps=None, rde=None) -> Problem:
+                  proximity_weight=None, mode_margin_mps=None, rde=None, distance_m=None, keep_distance=False,
+                  drivable=False, drivable_margin=None) -> Problem:
     """Check the inputs and set up the problem (targets, fixed samples, modes, bounds); ``rde`` an
-    :class:`~dynotools.transform.rde_targets.RdeRequest` (trip-dynamics bounds per speed bin) or None."""
+    :class:`~dynotools.transform.rde_targets.RdeRequest` (trip-dynamics bounds per speed bin) or None;
+    ``distance_m`` or ``keep_distance`` hold the distance (:func:`dynotools.transform.distance.distance_target_m`);
+    ``drivable`` bounds the wheel force, power and brake force (:mod:`dynotools.transform.drivable`)."""
     if mode_margin_mps is None:
         mode_margin_mps = MODE_MARGIN_MPS
     if not (MODE_MARGIN_MPS <= mode_margin_mps <= MAX_MODE_MARGIN_MPS):
@@ -347,6 +354,9 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         k = int(np.flatnonzero(crossed)[0])
         raise InputError(f"the maximum speed {upper[k] * KMH_PER_MPS:g} km/h is below the {lower[k] * KMH_PER_MPS:g} "
                          f"km/h a moving sample keeps (t = {t[k]:g} s)")
+    distance_target = distance_target_m(cycle, upper, distance_m, keep_distance)
+    if distance_target is not None:
+        targets["distance_m"] = distance_target
 
     # RDE trip dynamics: each free sample keeps its speed bin (bounds tightened in place), rows in the model
     rde_plan = None if rde is None else plan_rde(rde, cycle, v_start, fixed, lower, upper)
@@ -369,12 +379,15 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         guess = v_start
     guess = np.clip(np.where(fixed, v_start, guess), lower, upper)
 
+    drivable_bounds = drivable_limits(vehicle, drivable, drivable_margin)
+    check_fixed_intervals(cycle, vehicle, drivable_bounds, v_start, fixed)
     return Problem(
         cycle=cycle, vehicle=vehicle, original=original, v_start=v_start, v_reference=np.asarray(ref, float),
         v_guess=guess, target_modes=target_modes, fixed=fixed, inserted=inserted, kept=kept,
         lower_mps=lower, upper_mps=upper, targets=targets, inserts=insert_list, keep_windows=keep_windows,
         decel_max_mps2=decel_max_mps2, v_max_mps=v_max_mps, objective=objective,
-        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings, rde=rde_plan)
+        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings, rde=rde_plan,
+        drivable=drivable_bounds)
 
 
 def _check_road_load(vehicle: Vehicle) -> None:
