@@ -123,8 +123,10 @@ def is_lab_path(path) -> bool:
 def is_strict_csv(text: str, columns: LabColumns | None = None) -> bool:
     """True if ``text`` is for the strict cycle reader: its header is comma-separated and names only the
     strict columns (``time_s``, a ``speed_*`` column, ``phase``, ``grade_pct``, ``altitude_m``), in any
-    order, or it has no header at all (the strict reader says so). No column may be named in ``columns``."""
+    order, or those of a distance-based cycle (:mod:`dynotools.distance_cycle`), or it has no header at all
+    (the strict reader says so). No column may be named in ``columns``."""
     from .cycle import OPTIONAL_COLUMNS, SPEED_COLUMNS
+    from .distance_cycle import is_distance_based
 
     if (columns or active_columns()).names_columns:
         return False
@@ -132,7 +134,7 @@ def is_strict_csv(text: str, columns: LabColumns | None = None) -> bool:
     if header is None or ";" in header or "\t" in header:
         return header is None
     cells = [c.strip().strip('"').lower() for c in header.split(",")]
-    if _is_number(cells[0]):
+    if _is_number(cells[0]) or is_distance_based(text):
         return True
     strict = {"time_s", *SPEED_COLUMNS, *OPTIONAL_COLUMNS}
     return all(c in strict for c in cells)
