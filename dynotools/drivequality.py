@@ -9,6 +9,8 @@ Three views of how well a run (or a simulated run) followed its target, and a ve
   +-1 s) and the EPA band (the same with +-2 mph); every excursion with where, how long and how far.
 - The characterizing measures of Nyberg, Frisk and Nielsen (IEEE TVT 2017) of the driven trace
   against the target's, as deviations in %.
+- Pedal activity of the driver who drove it (:func:`pedal_activity`, where the pedals are known, e.g.
+  a simulated run): time at full load, pedal reversals per minute, pedal rate.
 
 Both traces are :class:`dynotools.cycle.Cycle`; they may have different steps and slightly different
 lengths. They are compared on absolute time (``t0_s`` + k dt) over the target's span: a driven trace
@@ -39,6 +41,11 @@ J2951_DT_S = 0.1
 J2951_STANDSTILL_MPS = 0.03
 #: effective mass = this x test mass (J2951: rotating inertia allowance of 1.5 %)
 J2951_MASS_FACTOR = 1.015
+
+#: a pedal reversal is a change of direction by more than this (fraction of full pedal travel)
+PEDAL_REVERSAL_GAP = 0.05
+#: accelerator at or above this fraction is full load
+FULL_LOAD_PEDAL = 0.99
 
 #: the speed tolerance rules: half-width of the band, time window, allowance for an excursion
 BAND_RULES = {
@@ -555,6 +562,94 @@ def phase_assessment(target: Cycle, driven: Cycle, vehicle, bands: dict, limits:
 
 
 # --------------------------------------------------------------------------------------------- text
+
+# --------------------------------------------------------------------------------------------- pedals
+
+def pedal_reversals(pedal, gap: float = PEDAL_REVERSAL_GAP) -> int:
+    """Number of reversals of a pedal signal with a hysteresis of ``gap`` (fraction of full travel).
+
+    The signal's direction is known once it has moved more than ``gap`` from where it started; a
+    reversal is counted each time it then moves more than ``gap`` back from its last extreme (the
+    highest point of a rise, the lowest of a fall). Movements smaller than ``gap`` are never counted,
+    however often they repeat. This is the gap method of the steering wheel reversal rate (Östlund et
+    al., "Driving performance assessment: methods and metrics", AIDE D2.2.5, 2005) applied to a pedal,
+    without its low-pass prefilter.
+    """
+    u = np.asarray(pedal, dtype=float)
+    if u.size < 2:
+        return 0
+    count, direction, high, low = 0, 0, u[0], u[0]
+    for x in u[1:].tolist():
+        if direction >= 0:
+            high = max(high, x)
+            if high - x > gap:
+                count += direction > 0
+                direction, low = -1, x
+                continue
+            if direction == 0:
+                low = min(low, x)
+                if x - low > gap:
+                    direction, high = 1, x
+        else:
+            low = min(low, x)
+            if x - low > gap:
+                count += 1
+                direction, high = 1, x
+    return int(count)
+
+
+def pedal_activity(time_s, pedal_acc, pedal_brake=None, gap: float = PEDAL_REVERSAL_GAP,
+                   span_s: tuple | None = None) -> dict:
+    """How hard a driver worked the pedals: full-load time, reversals per minute, pedal rate.
+
+    ``time_s``: sample times (s); ``pedal_acc``, ``pedal_brake``: pedal positions 0..1 at those times
+    (a simulated run's step means, stored at each step's end). The pedal is the one signed signal
+    u = pedal_acc - pedal_brake (-1..1: a foot that moves from the accelerator to the brake moves u
+    through 0). Over ``span_s`` = (start, end) if given, else the whole trace:
+
+    - ``full_load_s``, ``full_load_pct``: time with the accelerator at or above :data:`FULL_LOAD_PEDAL`
+      (each sample stands for the interval that ends at it), and its share of the span;
+    - ``reversals``, ``reversals_per_min``: :func:`pedal_reversals` of u with ``gap``;
+    - ``pedal_rate_p95_per_s``: the 95th percentile of |du/dt| between successive samples, 1/s
+      (full travel per second; it depends on the sampling: at a 10 ms step it is close to the
+      pedal's own speed).
+
+    Returns a plain dict (also ``duration_s``, ``reversal_gap`` and ``full_load_pedal``).
+    """
+    t = np.asarray(time_s, dtype=float)
+    acc = np.asarray(pedal_acc, dtype=float)
+    u = acc - (0.0 if pedal_brake is None else np.asarray(pedal_brake, dtype=float))
+    if t.size != acc.size or t.size != u.size:
+        raise InputError(f"pedal_activity: {t.size} times but {acc.size} / {u.size} pedal samples")
+    if span_s is not None:
+        keep = (t >= span_s[0]) & (t <= span_s[1])
+        t, acc, u = t[keep], acc[keep], u[keep]
+    if t.size < 2:
+        raise InputError("pedal_activity: fewer than 2 samples in the span")
+    dt = np.diff(t)
+    duration = float(t[-1] - t[0])
+    full_load = float(np.sum(dt[acc[1:] >= FULL_LOAD_PEDAL]))
+    reversals = pedal_reversals(u, gap)
+    rate = np.abs(np.diff(u)) / np.where(dt > 0, dt, np.inf)
+    return {
+        "duration_s": duration,
+        "full_load_s": full_load,
+        "full_load_pct": 100.0 * full_load / duration if duration > 0 else None,
+        "reversals": reversals,
+        "reversals_per_min": 60.0 * reversals / duration if duration > 0 else None,
+        "pedal_rate_p95_per_s": float(np.percentile(rate, 95.0)),
+        "reversal_gap": float(gap),
+        "full_load_pedal": FULL_LOAD_PEDAL,
+    }
+
+
+def format_pedal_activity(activity: dict) -> str:
+    """One line: full-load time, reversals per minute (with the gap), pedal rate p95."""
+    return (f"pedals: full load {activity['full_load_s']:.1f} s ({_fmt(activity['full_load_pct'], '.1f', ' %')}), "
+            f"{_fmt(activity['reversals_per_min'], '.1f')} reversals/min "
+            f"(gap {activity['reversal_gap'] * 100:g} % of travel), "
+            f"pedal rate p95 {activity['pedal_rate_p95_per_s']:.2f} 1/s")
+
 
 def _fmt(value, spec: str, unit: str = "") -> str:
     if value is None:

@@ -10,7 +10,7 @@ they are written with plain arithmetic, so a speed given as a numpy array gives 
 speed given as a CasADi ``SX``/``MX`` gives a symbolic expression. What plain arithmetic cannot do
 (``sqrt``, ``fmin``, ``fmax``) comes from :func:`backend`, which picks numpy or casadi by the type of
 its arguments. The exceptions say so: :func:`coast_speed_mps` (tan/arctan and the standstill case)
-and :func:`target_acceleration` are numpy only; :func:`coast_speed_parts` is the smooth form of the
+and :func:`target_acceleration`, :func:`smoothed_target_acceleration` are numpy only; :func:`coast_speed_parts` is the smooth form of the
 same eq. (19) for the transformation.
 
 Road load is held in the coast-down form of a dynamometer, with the grade force added::
@@ -47,7 +47,7 @@ __all__ = [
     "G_MPS2", "backend", "physical_road_load", "grade_from_percent", "grade_force_n", "road_load_n",
     "tractive_force_n", "interval_kinematics", "interval_power_w", "interval_power_parts", "coast_speed_mps",
     "coast_constants", "coast_speed_parts", "coast_tan_form_holds", "a_max_mps2", "a_max_linear_pieces",
-    "target_acceleration",
+    "target_acceleration", "smoothed_target_acceleration", "TARGET_SMOOTHING_WINDOW_S",
 ]
 
 
@@ -562,6 +562,65 @@ def target_acceleration(speed_mps, dt_s, at_s=None):
     k = np.rint(u).astype(int)
     on_sample = (np.abs(u - k) <= 1e-9) & (k >= 0) & (k < v.size)
     return np.where(on_sample, at_samples[np.clip(k, 0, v.size - 1)], out)
+
+
+#: window of :func:`smoothed_target_acceleration`, s: two samples of a 1 Hz cycle
+TARGET_SMOOTHING_WINDOW_S = 2.0
+
+
+def _interpolated_speed(v: np.ndarray, dt_s: float, at_s) -> np.ndarray:
+    """The linearly interpolated cycle at ``at_s`` (s from its first sample), held at its first and
+    last sample outside."""
+    return np.interp(np.asarray(at_s, dtype=float), dt_s * np.arange(v.size), v)
+
+
+def smoothed_target_acceleration(speed_mps, dt_s, at_s=None, window_s=TARGET_SMOOTHING_WINDOW_S):
+    """Target acceleration averaged over a centred window: what a driver anticipates, m/s^2.
+
+    The moving average of :func:`target_acceleration` over ``[t - W/2, t + W/2]``, W = ``window_s``.
+    Because the target acceleration is the derivative of the linearly interpolated speed v(t), the
+    average is a difference of two speeds::
+
+        a_W(t) = (v(t + W/2) - v(t - W/2)) / W                                   [m/s^2]
+
+    with v held at its first and last sample outside the cycle (0 acceleration there). It is
+    continuous (piecewise linear in t for W >= dt), has no phase lag (the window is centred), keeps
+    the speed change of every manoeuvre (its integral over time equals that of the target
+    acceleration) and tends to :func:`target_acceleration` as W -> 0. On a 1 Hz cycle whose speed is
+    rounded to 0.1 km/h or 0.1 mph, the interval slopes alternate by a few 0.1 m/s^2 at cruise;
+    W = 2 s averages each pair of them (this is what the DriverVehicle FMU's driver takes as
+    feed-forward, read ahead by its preview time: docs/method.md, section 6).
+
+    Parameters
+    ----------
+    speed_mps : array
+        Target speeds v_0..v_{n-1} at a uniform step, m/s (n >= 2).
+    dt_s : float
+        Time step, s.
+    at_s : float or array, optional
+        Times from the cycle's first sample, s; default the samples.
+    window_s : float
+        Window W, s (> 0).
+
+    Returns
+    -------
+    numpy.ndarray
+        m/s^2 at the samples (n values) or at ``at_s`` (its shape).
+
+    Examples
+    --------
+    A 1 m/s^2 ramp held at 3 m/s: the corner is rounded over one window, the speed change is kept.
+
+    >>> v = np.array([0.0, 1.0, 2.0, 3.0, 3.0, 3.0])
+    >>> smoothed_target_acceleration(v, 1.0, window_s=2.0).tolist()
+    [0.5, 1.0, 1.0, 0.5, 0.0, 0.0]
+    """
+    v = np.asarray(speed_mps, dtype=float)
+    if not (window_s > 0.0 and math.isfinite(window_s)):
+        raise ValueError(f"smoothing window must be a finite number > 0 s, got {window_s}")
+    t = dt_s * np.arange(v.size) if at_s is None else np.asarray(at_s, dtype=float)
+    half = 0.5 * window_s
+    return (_interpolated_speed(v, dt_s, t + half) - _interpolated_speed(v, dt_s, t - half)) / window_s
 
 
 # ------------------------------------------------------------------------------------------ coasting on any grade

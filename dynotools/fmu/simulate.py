@@ -8,7 +8,14 @@ The target is handed to the FMU at each communication point t_k = t0 + k h:
 with the target acceleration of :func:`dynotools.physics.target_acceleration` (the one replay sends):
 inside a cycle interval j it is (v[j+1] - v[j]) / dt, the exact slope of the linear interpolation. The
 DriverVehicle FMU extrapolates v_ref with it inside the step, so with h dividing dt the driver sees the
-interpolated cycle exactly. A graded cycle also feeds its grade to the FMU's ``grade`` input (value
+interpolated cycle exactly. The driver's feed-forward (value reference 5 of the DriverVehicle FMU, a
+user's FMU with a Real input named ``a_ff``) is the target acceleration as a driver anticipates it:
+
+    a_ff_k     = a_W(t_k + h/2 + T_p)                                                       [m/s^2]
+
+the smoothed target acceleration of :func:`dynotools.physics.smoothed_target_acceleration` (window W,
+default 2 s) read ahead by the preview time T_p (default :data:`DRIVER_PREVIEW_S`), as a robot driver
+reads the trace ahead of the cursor. A graded cycle also feeds its grade to the FMU's ``grade`` input (value
 reference 4 of the DriverVehicle FMU; a user's FMU with a Real input named ``grade``):
 
     grade_k    = the cycle's grade of the interval holding t_k + h/2                          [-]
@@ -36,7 +43,7 @@ import numpy as np
 
 from ..cycle import KMH_PER_MPS, Cycle
 from ..errors import InputError
-from ..physics import target_acceleration
+from ..physics import TARGET_SMOOTHING_WINDOW_S, smoothed_target_acceleration, target_acceleration
 from ..vehicle import Vehicle, load_vehicle
 from .runtime import FmuModel, vehicle_parameters
 
@@ -47,6 +54,10 @@ LIMIT_OUTPUTS = {"limit_power": "power limit", "limit_force": "tractive force li
 LIMIT_MERGE_GAP_S = 0.5
 #: longest communication step, s
 MAX_STEP_S = 1.0
+#: how far ahead in the trace the driver reads the feed-forward acceleration, s (README of the FMU, Driver)
+DRIVER_PREVIEW_S = 1.0
+#: longest preview and smoothing window, s
+MAX_PREVIEW_S = 10.0
 #: most communication steps of one run (a day at 100 Hz): the outputs of a run are held in memory,
 #: about 8 bytes x (outputs + inputs + 1) per step, so this bounds a run to about 1.5 GB
 MAX_STEPS = 8_640_000
@@ -165,6 +176,24 @@ def target_inputs(cycle: Cycle, time_s: np.ndarray, step_s: float):
     return v_ref, a_ref
 
 
+def feedforward_inputs(cycle: Cycle, time_s: np.ndarray, step_s: float, preview_s: float = None,
+                       window_s: float = None) -> np.ndarray:
+    """``a_ff`` at the communication points ``time_s`` (absolute, s): the driver's feed-forward, see
+    the module docstring. ``preview_s`` (>= 0, default :data:`DRIVER_PREVIEW_S`) and ``window_s``
+    (>= 0, default :data:`~dynotools.physics.TARGET_SMOOTHING_WINDOW_S`; 0 = not smoothed, the interval
+    slopes of :func:`~dynotools.physics.target_acceleration`)."""
+    preview_s = DRIVER_PREVIEW_S if preview_s is None else preview_s
+    window_s = TARGET_SMOOTHING_WINDOW_S if window_s is None else window_s
+    for name, value in (("preview", preview_s), ("smoothing window", window_s)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or not 0.0 <= value <= MAX_PREVIEW_S:
+            raise InputError(f"the driver's {name} must be a number in 0 .. {MAX_PREVIEW_S:g} s, got {value}")
+    at_s = np.asarray(time_s, dtype=float) + 0.5 * step_s + preview_s - cycle.t0_s
+    if window_s == 0.0:
+        return target_acceleration(cycle.speed_mps, cycle.dt_s, at_s)
+    return smoothed_target_acceleration(cycle.speed_mps, cycle.dt_s, at_s, window_s)
+
+
 def grade_inputs(cycle: Cycle, time_s: np.ndarray, step_s: float) -> np.ndarray:
     """The cycle's grade (fraction) over each communication step [t_k, t_k + h]: the grade of the cycle
     interval that holds the step's middle, grade_j for (t_{j-1}, t_j]."""
@@ -173,11 +202,12 @@ def grade_inputs(cycle: Cycle, time_s: np.ndarray, step_s: float) -> np.ndarray:
 
 
 GRADE_INPUT = "grade"
+FEEDFORWARD_INPUT = "a_ff"
 
 
-def _grade_variable(model: FmuModel):
-    """The FMU's Real input named ``grade`` (fmpy ScalarVariable), or None."""
-    variable = model.info.variables.get(GRADE_INPUT)
+def _real_input(model: FmuModel, name: str):
+    """The FMU's Real input named ``name`` (fmpy ScalarVariable), or None."""
+    variable = model.info.variables.get(name)
     if variable is None or variable.causality != "input" or variable.type not in ("Real", "Float64"):
         return None
     return variable
@@ -191,7 +221,8 @@ def simulation_parameters(vehicle: Vehicle, cycle: Cycle) -> dict:
 
 
 def simulate_cycle(cycle: Cycle, vehicle, fmu_path=None, step_s: float = 0.01, variable_map=None,
-                   parameters=None, progress=None) -> SimulationResult:
+                   parameters=None, progress=None, preview_s: float | None = None,
+                   smoothing_s: float | None = None) -> SimulationResult:
     """Drive ``cycle`` with the driver+vehicle FMU in closed loop; see the module docstring.
 
     ``vehicle``: a Vehicle (or name / TOML path) whose parameters go to the FMU (to a user's FMU only
@@ -199,13 +230,16 @@ def simulate_cycle(cycle: Cycle, vehicle, fmu_path=None, step_s: float = 0.01, v
     (0 < step <= 1, at most :data:`MAX_STEPS` steps, see :func:`simulation_steps`).
     ``variable_map``: role -> FMU variable name. ``parameters``: FMU parameter
     name -> value, applied over the vehicle's (must exist in the FMU). ``progress``: called with the
-    fraction done (0..1) about a hundred times. Raises :class:`~dynotools.errors.FmuError` if the FMU
+    fraction done (0..1) about a hundred times. ``preview_s``, ``smoothing_s``: the driver's preview
+    and smoothing window of ``a_ff`` (:func:`feedforward_inputs`; fed where the FMU has a Real input
+    ``a_ff``). Raises :class:`~dynotools.errors.FmuError` if the FMU
     cannot be loaded or fails during the run.
     """
     vehicle = load_vehicle(vehicle)
     n_steps = simulation_steps(cycle.duration_s, step_s)
     time_s = cycle.t0_s + step_s * np.arange(n_steps + 1)
     v_ref, a_ref = target_inputs(cycle, time_s, step_s)
+    a_ff = feedforward_inputs(cycle, time_s, step_s, preview_s, smoothing_s)
     defaults = simulation_parameters(vehicle, cycle)
     started = time.perf_counter()
     grade = grade_inputs(cycle, time_s, step_s) if cycle.has_grade else None
@@ -214,7 +248,12 @@ def simulate_cycle(cycle: Cycle, vehicle, fmu_path=None, step_s: float = 0.01, v
         columns = {"v_ref": v_ref, "a_ref": a_ref}
         in_roles = [r for r in ("v_ref", "a_ref") if r in model.input_roles]
         in_vrs = [model.roles[r].valueReference for r in in_roles]
-        grade_variable = _grade_variable(model) if grade is not None else None
+        feedforward_variable = _real_input(model, FEEDFORWARD_INPUT)
+        if feedforward_variable is not None:
+            columns[FEEDFORWARD_INPUT] = a_ff
+            in_roles.append(FEEDFORWARD_INPUT)
+            in_vrs.append(feedforward_variable.valueReference)
+        grade_variable = _real_input(model, GRADE_INPUT) if grade is not None else None
         if grade_variable is not None:
             columns[GRADE_INPUT] = grade
             in_roles.append(GRADE_INPUT)
@@ -233,6 +272,8 @@ def simulate_cycle(cycle: Cycle, vehicle, fmu_path=None, step_s: float = 0.01, v
     driven = Cycle(f"{cycle.name}_driven", np.interp(cycle.time_s, time_s, speed), cycle.dt_s, cycle.t0_s,
                    source=f"simulated:{fmu_name}")
     fed = {"v_ref": v_ref, "a_ref": a_ref}
+    if feedforward_variable is not None:
+        fed[FEEDFORWARD_INPUT] = a_ff
     grade_note = None
     if grade is not None:
         fed[GRADE_INPUT] = grade
@@ -337,17 +378,22 @@ def _limit_reason(episode: dict, parameters: dict) -> str:
 
 def assess_simulation(result: SimulationResult, vehicle, limits=None) -> dict:
     """Drive quality of a simulated run (:func:`dynotools.drivequality.assess`) plus the run itself
-    (``simulation``) and the powertrain limits hit (``powertrain_limits``, see :func:`limit_episodes`).
+    (``simulation``), the powertrain limits hit (``powertrain_limits``, see :func:`limit_episodes`)
+    and the driver's pedal activity (``pedal_activity``, :func:`dynotools.drivequality.pedal_activity`
+    over the whole run; None for an FMU without a ``pedal_acc`` output).
 
     A NOT FEASIBLE verdict gets one more reason per limit episode that overlaps (within 1 s) a band
     excursion the rules do not allow: it says which limit, when, and how far the vehicle fell behind.
     """
-    from ..drivequality import assess
+    from ..drivequality import assess, pedal_activity
 
     report = assess(result.target, result.driven, vehicle, limits)
     episodes = limit_episodes(result)
     report["simulation"] = result.summary()
     report["powertrain_limits"] = episodes
+    pedal = result.outputs.get("pedal_acc")
+    report["pedal_activity"] = None if pedal is None else pedal_activity(
+        result.time_s, pedal, result.outputs.get("pedal_brake"))
     verdict = report["verdict"]
     if episodes and not verdict["feasible"]:
         excursions = [exc for band in report["bands"].values() for exc in band["excursions"] if not exc["allowed"]]
@@ -366,7 +412,7 @@ def assess_simulation(result: SimulationResult, vehicle, limits=None) -> dict:
 def format_simulation_report(report: dict, max_limits: int = 8) -> str:
     """Human text: the run, :func:`dynotools.drivequality.format_assessment` (whose verdict reasons
     include the limits that explain it), and the limit episodes of the run."""
-    from ..drivequality import format_assessment
+    from ..drivequality import format_assessment, format_pedal_activity
 
     sim = report["simulation"]
     lines = [f"simulated {sim['simulated_s']:.1f} s with {sim['fmu_model']} at a {sim['step_s'] * 1000:g} ms step "
@@ -377,6 +423,8 @@ def format_simulation_report(report: dict, max_limits: int = 8) -> str:
                      (f"fed to the FMU's {grade['input']!r} input" if grade["fed"] else
                       "NOT fed (the FMU has no Real input 'grade'): the run is on the flat"))
     lines.append(format_assessment(report))
+    if report.get("pedal_activity"):
+        lines.append(format_pedal_activity(report["pedal_activity"]))
     episodes = report.get("powertrain_limits")
     if episodes:
         total = {}

@@ -36,6 +36,14 @@
 #include <stdio.h>
 #include <string.h>
 
+/* pedal actuator defaults (README.md, Driver) */
+#ifndef PEDAL_TAU_S_DEFAULT
+#define PEDAL_TAU_S_DEFAULT 0.1
+#endif
+#ifndef PEDAL_RATE_MAX_DEFAULT
+#define PEDAL_RATE_MAX_DEFAULT 2.0
+#endif
+
 void model_set_defaults(ModelData *m) {
     memset(m, 0, sizeof(*m));
     /* Nyberg, Frisk, Nielsen (IEEE TVT 2017) Table I with c_r = 0.013 */
@@ -54,8 +62,11 @@ void model_set_defaults(ModelData *m) {
     m->driver_ff_gain = 1.0;
     m->brake_hold_fraction = 0.2;
     m->actuator_tau_s = 0.15;
+    m->pedal_tau_s = PEDAL_TAU_S_DEFAULT;
+    m->pedal_rate_max_per_s = PEDAL_RATE_MAX_DEFAULT;
     m->v_ref = 0.0;
     m->a_ref = 0.0;
+    m->a_ff = 0.0;
     m->driver_enable = 1.0;
     m->grade = 0.0;
 }
@@ -82,6 +93,8 @@ int model_check_parameters(const ModelData *m, char *message, size_t size) {
         {"driver_ff_gain", m->driver_ff_gain, 0.0, 2.0, 0},
         {"brake_hold_fraction", m->brake_hold_fraction, 0.0, 1.0, 0},
         {"actuator_tau_s", m->actuator_tau_s, 0.0, 10.0, 0},
+        {"pedal_tau_s", m->pedal_tau_s, 0.0, 10.0, 0},
+        {"pedal_rate_max_per_s", m->pedal_rate_max_per_s, 0.0, 1000.0, 1},
     };
     size_t i;
     for (i = 0; i < sizeof(checks) / sizeof(checks[0]); i++) {
@@ -121,6 +134,7 @@ void model_initialize(ModelData *m) {
     if (m->acc_applied > 1.0) m->acc_applied = 1.0;
     if (m->acc_applied < 0.0) m->acc_applied = 0.0; /* downhill: the grade alone keeps it rolling */
     m->brake_applied = 0.0;
+    m->pedal = m->acc_applied;
     m->a = 0.0;
     m->F_wheel = 0.0;
     m->P_wheel = 0.0;
@@ -142,117 +156,147 @@ static double acceleration(const ModelData *m, double m_eff, double pedal_acc, d
     return (pedal_acc * available_force(m, v) - brake_n - road_load(m, v)) / m_eff;
 }
 
-int model_do_step(ModelData *m, double step_s, char *message, size_t size) {
-    const double m_eff = m->rotating_inertia_factor * m->mass_kg;
+/* What the driver asks of the pedal in one substep: the signed pedal command (> 0 accelerator, < 0
+ * brake; beyond +-1 means "more than the stop"), with the PI integral advanced. `tau` is the time
+ * since the start of the communication step. */
+static double driver_command(ModelData *m, double m_eff, double tau, double h) {
     const double kp = m_eff / m->driver_tau_s;
     const double ki = kp / m->driver_ti_s;
-    const int driver_on = m->driver_enable >= 0.5;
-    double lag = 1.0; /* fraction of the pedal change the actuators follow within one substep */
-    const double v_begin = m->v;
-    long n, k;
-    double h;
-    double sum_f_wheel = 0.0, sum_p_wheel = 0.0, sum_acc = 0.0, sum_brake = 0.0;
-    long n_power = 0, n_force = 0, n_brake = 0;
+    const double v = m->v;
+    double v_ref = m->v_ref + m->a_ref * tau;
+    double e, ff, f_des, command;
+    int moving_target;
+    if (v_ref < 0.0) v_ref = 0.0;
+    if (v_ref <= 0.0 && m->a_ref <= 0.0 && v <= 0.0) {
+        /* stopped at a stop: hold the brake, forget the integral */
+        m->integral_n = 0.0;
+        return -m->brake_hold_fraction;
+    }
+    e = v_ref - v;
+    moving_target = v_ref > 0.0 || m->a_ref > 0.0;
+    ff = m->driver_ff_gain * (m_eff * m->a_ff + (moving_target ? road_load(m, v_ref) : 0.0));
+    f_des = ff + kp * e + m->integral_n;
+    command = f_des >= 0.0 ? f_des / available_force(m, v) : f_des / m->max_brake_force_n;
+    /* anti-windup: integrate only when it does not push further into saturation */
+    if (!(command > 1.0 && e > 0.0) && !(command < -1.0 && e < 0.0))
+        m->integral_n += ki * e * h;
+    return command;
+}
 
+/* The pedal actuator over one substep: a first-order lag (pedal_tau_s) behind the command whose
+ * speed is capped at pedal_rate_max_per_s, inside the pedal's stops -1..1. */
+static void move_pedal(ModelData *m, double command, double lag, double h) {
+    const double max_move = m->pedal_rate_max_per_s * h;
+    double move = lag * (command - m->pedal);
+    if (move > max_move) move = max_move;
+    if (move < -max_move) move = -max_move;
+    m->pedal += move;
+    if (m->pedal > 1.0) m->pedal = 1.0;
+    if (m->pedal < -1.0) m->pedal = -1.0;
+}
+
+static int check_inputs(const ModelData *m, double step_s, char *message, size_t size) {
     if (!(step_s > 0.0) || !isfinite(step_s))
         return fail(message, size, "communication step size must be > 0", "step", step_s);
     if (!isfinite(m->v_ref) || m->v_ref < 0.0)
         return fail(message, size, "target speed must be finite and >= 0 m/s", "v_ref", m->v_ref);
     if (!isfinite(m->a_ref) || fabs(m->a_ref) > 100.0)
         return fail(message, size, "target acceleration must be finite, |a_ref| <= 100 m/s^2", "a_ref", m->a_ref);
+    if (!isfinite(m->a_ff) || fabs(m->a_ff) > 100.0)
+        return fail(message, size, "feed-forward acceleration must be finite, |a_ff| <= 100 m/s^2", "a_ff", m->a_ff);
     if (!isfinite(m->grade) || fabs(m->grade) > 1.0)
         return fail(message, size, "road grade must be finite, |grade| <= 1 (rise over run, 1 = 45 degrees)",
                     "grade", m->grade);
     if (!isfinite(m->driver_enable))
         return fail(message, size, "must be finite (1 = driver on, 0 = pedals released)", "driver_enable",
                     m->driver_enable);
+    return 0;
+}
+
+/* Sums over the substeps of a communication step, for the step's mean outputs. */
+typedef struct {
+    double f_wheel, p_wheel, acc, brake;
+    long power, force, brake_limit;
+} StepSums;
+
+/* The vehicle over one substep of length h with the pedals where they are: Heun's method. */
+static void advance_vehicle(ModelData *m, double m_eff, double lag, double h, StepSums *sums) {
+    const double v = m->v;
+    const double pedal_acc = m->pedal > 0.0 ? m->pedal : 0.0;
+    const double pedal_brake = m->pedal < 0.0 ? -m->pedal : 0.0;
+    double brake_n, k1, k2, v_pred, v_next, v_mid, f_trac, f_brake_applied, f_wheel;
+
+    m->acc_applied += lag * (pedal_acc - m->acc_applied);
+    m->brake_applied += lag * (pedal_brake - m->brake_applied);
+    brake_n = m->brake_applied * m->max_brake_force_n;
+    k1 = acceleration(m, m_eff, m->acc_applied, brake_n, v);
+    v_pred = v + h * k1;
+    if (v_pred < 0.0) v_pred = 0.0;
+    k2 = acceleration(m, m_eff, m->acc_applied, brake_n, v_pred);
+    v_next = v + 0.5 * h * (k1 + k2);
+    if (v_next < 0.0) v_next = 0.0; /* stops within the substep; never rolls back */
+    if (v <= 0.0 && k1 <= 0.0) v_next = 0.0;
+    v_mid = 0.5 * (v + v_next);
+
+    if (v <= 0.0 && v_next <= 0.0) {
+        /* held at standstill: no wheel force, no work */
+        f_trac = 0.0;
+        f_brake_applied = 0.0;
+    } else {
+        f_trac = m->acc_applied * available_force(m, v_mid);
+        /* the brakes take what is needed to stop, not more, in a substep that ends at rest */
+        f_brake_applied = brake_n;
+        if (v_next <= 0.0) {
+            const double needed = f_trac - road_load(m, v_mid) + m_eff * v / h;
+            if (needed < f_brake_applied) f_brake_applied = needed > 0.0 ? needed : 0.0;
+        }
+    }
+    f_wheel = f_trac - f_brake_applied;
+
+    m->v = v_next;
+    m->s += v_mid * h;
+    m->E_traction_j += f_trac * v_mid * h;
+    m->E_brake_j += f_brake_applied * v_mid * h;
+    sums->f_wheel += f_wheel;
+    sums->p_wheel += f_wheel * v_mid;
+    sums->acc += pedal_acc;
+    sums->brake += pedal_brake;
+}
+
+int model_do_step(ModelData *m, double step_s, char *message, size_t size) {
+    const double m_eff = m->rotating_inertia_factor * m->mass_kg;
+    const int driver_on = m->driver_enable >= 0.5;
+    double lag = 1.0;       /* fraction of the pedal change the actuators follow within one substep */
+    double pedal_lag = 1.0; /* fraction of the command change the pedal follows within one substep */
+    const double v_begin = m->v;
+    StepSums sums = {0.0, 0.0, 0.0, 0.0, 0, 0, 0};
+    long n, k;
+    double h;
+
+    if (check_inputs(m, step_s, message, size)) return 1;
 
     n = (long)ceil(step_s / m->substep_s - 1e-9);
     if (n < 1) n = 1;
     h = step_s / (double)n;
     if (m->actuator_tau_s > 0.0) lag = 1.0 - exp(-h / m->actuator_tau_s);
+    if (m->pedal_tau_s > 0.0) pedal_lag = 1.0 - exp(-h / m->pedal_tau_s);
 
     for (k = 0; k < n; k++) {
-        const double v = m->v;
-        double pedal_acc = 0.0, pedal_brake = 0.0, brake_n, f_avail, k1, k2, v_pred, v_next, v_mid;
-        double f_trac, f_brake_applied, f_wheel;
-
-        f_avail = available_force(m, v);
-
         if (driver_on) {
-            const double tau = k * h;
-            double v_ref = m->v_ref + m->a_ref * tau;
-            if (v_ref < 0.0) v_ref = 0.0;
-            if (v_ref <= 0.0 && m->a_ref <= 0.0 && v <= 0.0) {
-                /* stopped at a stop: hold the brake, forget the integral */
-                pedal_brake = m->brake_hold_fraction;
-                m->integral_n = 0.0;
-            } else {
-                const double e = v_ref - v;
-                const int moving_target = v_ref > 0.0 || m->a_ref > 0.0;
-                const double ff = m->driver_ff_gain *
-                                  (m_eff * m->a_ref + (moving_target ? road_load(m, v_ref) : 0.0));
-                const double f_des = ff + kp * e + m->integral_n;
-                int saturated_high = 0, saturated_low = 0;
-                if (f_des >= 0.0) {
-                    pedal_acc = f_des / f_avail;
-                    if (pedal_acc > 1.0) {
-                        pedal_acc = 1.0;
-                        saturated_high = 1;
-                        if (f_avail < m->max_tractive_force_n) n_power++;
-                        else n_force++;
-                    }
-                } else {
-                    pedal_brake = -f_des / m->max_brake_force_n;
-                    if (pedal_brake > 1.0) {
-                        pedal_brake = 1.0;
-                        saturated_low = 1;
-                        n_brake++;
-                    }
-                }
-                /* anti-windup: integrate only when it does not push further into saturation */
-                if (!(saturated_high && e > 0.0) && !(saturated_low && e < 0.0))
-                    m->integral_n += ki * e * h;
+            const double command = driver_command(m, m_eff, k * h, h);
+            move_pedal(m, command, pedal_lag, h);
+            /* the driver asks for more than a limit while the pedal is at its stop */
+            if (command > 1.0 && m->pedal >= 1.0) {
+                if (available_force(m, m->v) < m->max_tractive_force_n) sums.power++;
+                else sums.force++;
             }
+            if (command < -1.0 && m->pedal <= -1.0) sums.brake_limit++;
         } else {
+            /* the foot is off both pedals; they spring back at once */
             m->integral_n = 0.0;
+            m->pedal = 0.0;
         }
-
-        m->acc_applied += lag * (pedal_acc - m->acc_applied);
-        m->brake_applied += lag * (pedal_brake - m->brake_applied);
-        brake_n = m->brake_applied * m->max_brake_force_n;
-        k1 = acceleration(m, m_eff, m->acc_applied, brake_n, v);
-        v_pred = v + h * k1;
-        if (v_pred < 0.0) v_pred = 0.0;
-        k2 = acceleration(m, m_eff, m->acc_applied, brake_n, v_pred);
-        v_next = v + 0.5 * h * (k1 + k2);
-        if (v_next < 0.0) v_next = 0.0; /* stops within the substep; never rolls back */
-        if (v <= 0.0 && k1 <= 0.0) v_next = 0.0;
-        v_mid = 0.5 * (v + v_next);
-
-        if (v <= 0.0 && v_next <= 0.0) {
-            /* held at standstill: no wheel force, no work */
-            f_trac = 0.0;
-            f_brake_applied = 0.0;
-        } else {
-            f_trac = m->acc_applied * available_force(m, v_mid);
-            /* the brakes take what is needed to stop, not more, in a substep that ends at rest */
-            f_brake_applied = brake_n;
-            if (v_next <= 0.0) {
-                const double needed = f_trac - road_load(m, v_mid) + m_eff * v / h;
-                if (needed < f_brake_applied) f_brake_applied = needed > 0.0 ? needed : 0.0;
-            }
-        }
-        f_wheel = f_trac - f_brake_applied;
-
-        m->v = v_next;
-        m->s += v_mid * h;
-        m->E_traction_j += f_trac * v_mid * h;
-        m->E_brake_j += f_brake_applied * v_mid * h;
-        sum_f_wheel += f_wheel;
-        sum_p_wheel += f_wheel * v_mid;
-        sum_acc += pedal_acc;
-        sum_brake += pedal_brake;
+        advance_vehicle(m, m_eff, lag, h, &sums);
     }
 
     if (!isfinite(m->v) || !isfinite(m->s))
@@ -260,15 +304,15 @@ int model_do_step(ModelData *m, double step_s, char *message, size_t size) {
 
     m->time_s += step_s;
     m->a = (m->v - v_begin) / step_s;
-    m->F_wheel = sum_f_wheel / (double)n;
-    m->P_wheel = sum_p_wheel / (double)n;
-    m->pedal_acc = sum_acc / (double)n;
-    m->pedal_brake = sum_brake / (double)n;
+    m->F_wheel = sums.f_wheel / (double)n;
+    m->P_wheel = sums.p_wheel / (double)n;
+    m->pedal_acc = sums.acc / (double)n;
+    m->pedal_brake = sums.brake / (double)n;
     m->F_road = m->v > 0.0 ? road_load(m, m->v) : 0.0;
     m->F_available = available_force(m, m->v);
-    m->limit_power = (double)n_power / (double)n;
-    m->limit_force = (double)n_force / (double)n;
-    m->limit_brake = (double)n_brake / (double)n;
+    m->limit_power = (double)sums.power / (double)n;
+    m->limit_force = (double)sums.force / (double)n;
+    m->limit_brake = (double)sums.brake_limit / (double)n;
     return 0;
 }
 
@@ -280,6 +324,7 @@ double *model_variable(ModelData *m, unsigned int vr, VariableKind *kind) {
     case VR_A_REF: k = KIND_INPUT; p = &m->a_ref; break;
     case VR_DRIVER_ENABLE: k = KIND_INPUT; p = &m->driver_enable; break;
     case VR_GRADE: k = KIND_INPUT; p = &m->grade; break;
+    case VR_A_FF: k = KIND_INPUT; p = &m->a_ff; break;
     case VR_V: k = KIND_OUTPUT; p = &m->v; break;
     case VR_A: k = KIND_OUTPUT; p = &m->a; break;
     case VR_S: k = KIND_OUTPUT; p = &m->s; break;
@@ -309,6 +354,8 @@ double *model_variable(ModelData *m, unsigned int vr, VariableKind *kind) {
     case VR_DRIVER_FF_GAIN: k = KIND_PARAMETER; p = &m->driver_ff_gain; break;
     case VR_BRAKE_HOLD_FRACTION: k = KIND_PARAMETER; p = &m->brake_hold_fraction; break;
     case VR_ACTUATOR_TAU: k = KIND_PARAMETER; p = &m->actuator_tau_s; break;
+    case VR_PEDAL_TAU: k = KIND_PARAMETER; p = &m->pedal_tau_s; break;
+    case VR_PEDAL_RATE_MAX: k = KIND_PARAMETER; p = &m->pedal_rate_max_per_s; break;
     default: break;
     }
     if (kind) *kind = k;
@@ -321,6 +368,7 @@ const char *model_variable_name(unsigned int vr) {
     case VR_A_REF: return "a_ref";
     case VR_DRIVER_ENABLE: return "driver_enable";
     case VR_GRADE: return "grade";
+    case VR_A_FF: return "a_ff";
     case VR_V: return "v";
     case VR_A: return "a";
     case VR_S: return "s";
@@ -350,6 +398,8 @@ const char *model_variable_name(unsigned int vr) {
     case VR_DRIVER_FF_GAIN: return "driver_ff_gain";
     case VR_BRAKE_HOLD_FRACTION: return "brake_hold_fraction";
     case VR_ACTUATOR_TAU: return "actuator_tau_s";
+    case VR_PEDAL_TAU: return "pedal_tau_s";
+    case VR_PEDAL_RATE_MAX: return "pedal_rate_max_per_s";
     default: return "?";
     }
 }

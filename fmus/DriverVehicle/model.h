@@ -16,6 +16,7 @@ enum {
     VR_A_REF = 2,
     VR_DRIVER_ENABLE = 3,
     VR_GRADE = 4,
+    VR_A_FF = 5,
     /* outputs */
     VR_V = 10,
     VR_A = 11,
@@ -46,7 +47,9 @@ enum {
     VR_DRIVER_TI = 111,
     VR_DRIVER_FF_GAIN = 112,
     VR_BRAKE_HOLD_FRACTION = 113,
-    VR_ACTUATOR_TAU = 114
+    VR_ACTUATOR_TAU = 114,
+    VR_PEDAL_TAU = 115,
+    VR_PEDAL_RATE_MAX = 116
 };
 
 typedef enum { KIND_UNKNOWN = 0, KIND_INPUT, KIND_OUTPUT, KIND_PARAMETER } VariableKind;
@@ -69,10 +72,13 @@ typedef struct {
     double driver_ff_gain;
     double brake_hold_fraction;
     double actuator_tau_s;      /* first-order lag of tractive and brake force behind the pedals, s */
+    double pedal_tau_s;         /* first-order lag of the pedals behind the driver's command, s */
+    double pedal_rate_max_per_s; /* largest pedal speed, full travel per s */
 
     /* inputs (held over a communication step; v_ref is extrapolated with a_ref inside it) */
     double v_ref;
     double a_ref;
+    double a_ff;        /* driver's feed-forward acceleration: the target smoothed and read ahead, m/s^2 */
     double driver_enable;
     double grade;       /* road grade, rise over run as a fraction, positive uphill (default 0) */
 
@@ -81,6 +87,7 @@ typedef struct {
     double v;           /* speed, m/s, never < 0 */
     double s;           /* distance, m */
     double integral_n;  /* driver's PI integral term, N */
+    double pedal;       /* the pedal the driver's foot is on: > 0 accelerator, < 0 brake, -1..1 */
     double acc_applied;   /* accelerator fraction the powertrain delivers (lags the pedal), 0..1 */
     double brake_applied; /* brake pedal fraction the brakes deliver (lags the pedal), 0..1 */
 
