@@ -564,8 +564,9 @@ def target_acceleration(speed_mps, dt_s, at_s=None):
     return np.where(on_sample, at_samples[np.clip(k, 0, v.size - 1)], out)
 
 
-#: window of :func:`smoothed_target_acceleration`, s: two samples of a 1 Hz cycle
-TARGET_SMOOTHING_WINDOW_S = 2.0
+#: default window of :func:`smoothed_target_acceleration`, s: the step of the target acceleration
+#: at each sample of a cycle becomes a ramp over 0.25 s (the driver of the DriverVehicle FMU)
+TARGET_SMOOTHING_WINDOW_S = 0.25
 
 
 def _interpolated_speed(v: np.ndarray, dt_s: float, at_s) -> np.ndarray:
@@ -586,10 +587,12 @@ def smoothed_target_acceleration(speed_mps, dt_s, at_s=None, window_s=TARGET_SMO
     with v held at its first and last sample outside the cycle (0 acceleration there). It is
     continuous (piecewise linear in t for W >= dt), has no phase lag (the window is centred), keeps
     the speed change of every manoeuvre (its integral over time equals that of the target
-    acceleration) and tends to :func:`target_acceleration` as W -> 0. On a 1 Hz cycle whose speed is
-    rounded to 0.1 km/h or 0.1 mph, the interval slopes alternate by a few 0.1 m/s^2 at cruise;
-    W = 2 s averages each pair of them (this is what the DriverVehicle FMU's driver takes as
-    feed-forward, read ahead by its preview time: docs/method.md, section 6).
+    acceleration) and tends to :func:`target_acceleration` as W -> 0. For W < dt it turns the step of
+    the target acceleration at each sample into a ramp of length W and leaves the slope inside the
+    intervals; for W >= dt it also averages neighbouring slopes (on a 1 Hz cycle whose speed is rounded
+    to 0.1 mph, such as US06, the slopes alternate by a few 0.1 m/s^2 at cruise), which moves the speed
+    at the samples away from the cycle's. The driver of the DriverVehicle FMU takes it, read ahead by
+    its preview time, as feed-forward (docs/method.md, section 6).
 
     Parameters
     ----------

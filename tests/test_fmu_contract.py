@@ -138,7 +138,7 @@ def test_a_real_driver_enable_from_an_old_caller_still_coasts(fmus):
 def test_reference_inputs_are_what_simulate_sends():
     shipped = reference.read_csv(fmu_source_dir() / "reference" / reference.INPUT_FILE)
     made = reference.reference_inputs()
-    assert shipped.dtype.names == made.dtype.names == ("time", "v_ref", "a_ref", "driver_enable", "grade")
+    assert shipped.dtype.names == made.dtype.names == ("time", "v_ref", "a_ref", "driver_enable", "grade", "a_ff")
     for name in shipped.dtype.names:
         assert np.array_equal(shipped[name], made[name]), name
     assert shipped["time"][-1] == 195.0 and shipped["v_ref"].max() == pytest.approx(50 / 3.6)

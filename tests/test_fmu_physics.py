@@ -18,6 +18,10 @@ def fmu_path(tmp_path_factory):
     return build_fmu(tmp_path_factory.mktemp("fmu") / "DriverVehicle.fmu")
 
 
+#: a pedal that follows the driver's command at once: the tests below are of the vehicle, not the pedal
+INSTANT_PEDAL = {"pedal_tau_s": 0.0, "pedal_rate_max_per_s": 1e6}
+
+
 def run_constant(fmu_path, vehicle, inputs, duration_s, step_s=0.1, **extra):
     """Hold ``inputs`` for ``duration_s``; returns times and a dict of output arrays."""
     params = vehicle_parameters(vehicle)
@@ -72,7 +76,7 @@ def test_power_and_force_limits_at_full_throttle(fmu_path):
     vehicle = load_vehicle("paper")
     p = vehicle_parameters(vehicle)
     t, out = run_constant(fmu_path, vehicle, {"v_ref": 200 / KMH_PER_MPS, "a_ref": 10.0}, 40.0, step_s=0.05,
-                          actuator_tau_s=0.0)
+                          actuator_tau_s=0.0, **INSTANT_PEDAL)
     assert np.all(out["pedal_acc"][1:] == 1.0)
     force_phase = out["limit_force"] == 1.0
     power_phase = out["limit_power"] == 1.0
@@ -93,7 +97,7 @@ def test_brake_limit_and_no_backwards_creep(fmu_path):
     v0 = 100 / KMH_PER_MPS
     # the target falls far faster than the brakes can follow
     t, out = run_constant(fmu_path, vehicle, {"v_ref": 0.0, "a_ref": -20.0}, 10.0, step_s=0.01, v_start_mps=v0,
-                          actuator_tau_s=0.0)
+                          actuator_tau_s=0.0, **INSTANT_PEDAL)
     braking = (out["limit_brake"] == 1.0) & (out["v"] > 1.0)
     assert braking.sum() > 50
     decel = -out["a"][braking]
@@ -112,7 +116,7 @@ def test_forces_follow_the_pedals_with_a_first_order_lag(fmu_path, tau_s):
     v0 = 30 / KMH_PER_MPS  # below the corner speed: full throttle asks for max_tractive_force_n
     step = 0.001
     t, out = run_constant(fmu_path, vehicle, {"v_ref": 200 / KMH_PER_MPS, "a_ref": 10.0}, 1.5, step_s=step,
-                          v_start_mps=v0, actuator_tau_s=tau_s)
+                          v_start_mps=v0, actuator_tau_s=tau_s, **INSTANT_PEDAL)
     assert np.all(out["pedal_acc"][1:] == 1.0)  # the driver floors the pedal at once ...
     f_start = float(vehicle.road_load_n(v0))  # ... from cruising, where the powertrain gave the road load
     f_max = p["max_tractive_force_n"]
@@ -137,9 +141,11 @@ def test_results_do_not_depend_on_the_communication_step(fmu_path):
     cycle = load_cycle("ece15")
     runs = {h: simulate_cycle(cycle, "paper", fmu_path=fmu_path, step_s=h) for h in (0.01, 0.05, 0.25, 1.0)}
     reference = runs[0.01].driven.speed_mps
-    for h, result in runs.items():
-        np.testing.assert_allclose(result.driven.speed_mps, reference, atol=1e-6, err_msg=f"step {h}")
-    assert runs[1.0].outputs["s"][-1] == pytest.approx(runs[0.01].outputs["s"][-1], rel=1e-7)
+    # the target is exact at any step; the feed-forward a_ff is held over a step, which matters only
+    # where the step is not short against its 0.25 s ramps
+    for h, tolerance_mps in ((0.05, 1e-3 / KMH_PER_MPS), (0.25, 0.1 / KMH_PER_MPS), (1.0, 0.2 / KMH_PER_MPS)):
+        np.testing.assert_allclose(runs[h].driven.speed_mps, reference, atol=tolerance_mps, err_msg=f"step {h}")
+    assert runs[1.0].outputs["s"][-1] == pytest.approx(runs[0.01].outputs["s"][-1], rel=1e-4)
 
 
 def test_paper_vehicle_follows_nedc(fmu_path):

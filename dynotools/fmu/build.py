@@ -46,7 +46,7 @@ INTERFACE_SOURCES = {"2": "fmi2Functions.c", "3": "fmi3Functions.c"}
 #: the reference result shipped with the model (``reference/``) and what each file is
 REFERENCE_FILES = {
     "ece15_input.csv": "inputs of the reference run: ECE 15 at a 0.5 s communication step "
-                       "(v_ref, a_ref as `dynotools simulate` sends them; every other variable at its start value)",
+                       "(v_ref, a_ref, a_ff as `dynotools simulate` sends them; every other variable at its start value)",
     "ece15_result.csv": "outputs of the reference run at the communication points",
 }
 

@@ -31,17 +31,19 @@ RESULT_FILE = f"{REFERENCE_CYCLE}_result.csv"
 
 
 def reference_inputs(cycle=REFERENCE_CYCLE, step_s: float = REFERENCE_STEP_S) -> np.ndarray:
-    """Structured array ``time, v_ref, a_ref, driver_enable, grade`` at the communication points."""
+    """Structured array ``time, v_ref, a_ref, driver_enable, grade, a_ff`` at the communication points
+    (``a_ff`` with the default preview and smoothing of :func:`dynotools.fmu.simulate.feedforward_inputs`)."""
     from ..cycle import load_cycle
-    from .simulate import simulation_steps, target_inputs
+    from .simulate import feedforward_inputs, simulation_steps, target_inputs
 
     cycle = load_cycle(cycle)
     n_steps = simulation_steps(cycle.duration_s, step_s)
     time_s = cycle.t0_s + step_s * np.arange(n_steps + 1)
     v_ref, a_ref = target_inputs(cycle, time_s, step_s)
     rows = np.zeros(time_s.size, dtype=[("time", "f8"), ("v_ref", "f8"), ("a_ref", "f8"),
-                                        ("driver_enable", "?"), ("grade", "f8")])
+                                        ("driver_enable", "?"), ("grade", "f8"), ("a_ff", "f8")])
     rows["time"], rows["v_ref"], rows["a_ref"], rows["driver_enable"] = time_s, v_ref, a_ref, True
+    rows["a_ff"] = feedforward_inputs(cycle, time_s, step_s)
     return rows
 
 

@@ -14,7 +14,7 @@ user's FMU with a Real input named ``a_ff``) is the target acceleration as a dri
     a_ff_k     = a_W(t_k + h/2 + T_p)                                                       [m/s^2]
 
 the smoothed target acceleration of :func:`dynotools.physics.smoothed_target_acceleration` (window W,
-default 2 s) read ahead by the preview time T_p (default :data:`DRIVER_PREVIEW_S`), as a robot driver
+default 0.25 s) read ahead by the preview time T_p (default :data:`DRIVER_PREVIEW_S`), as a robot driver
 reads the trace ahead of the cursor. A graded cycle also feeds its grade to the FMU's ``grade`` input (value
 reference 4 of the DriverVehicle FMU; a user's FMU with a Real input named ``grade``):
 
@@ -55,7 +55,7 @@ LIMIT_MERGE_GAP_S = 0.5
 #: longest communication step, s
 MAX_STEP_S = 1.0
 #: how far ahead in the trace the driver reads the feed-forward acceleration, s (README of the FMU, Driver)
-DRIVER_PREVIEW_S = 1.0
+DRIVER_PREVIEW_S = 0.1
 #: longest preview and smoothing window, s
 MAX_PREVIEW_S = 10.0
 #: most communication steps of one run (a day at 100 Hz): the outputs of a run are held in memory,

@@ -14,19 +14,21 @@
  * Driver: the target speed v_ref(t) = v_ref + a_ref (t - t_k) inside a communication step
  * [t_k, t_k + H] (first-order hold by the given target acceleration), and
  *
- *     F_des = ff_gain (m_eff a_ref + F_road(v_ref)) + K_p e + I,     e = v_ref - v,
- *     K_p = m_eff / tau,   dI/dt = (K_p / T_i) e   (not integrated while the pedal is saturated
- *                                                   in the direction of e: anti-windup)
+ *     F_des = ff_gain (m_eff a_ff + F_road(v_ref)) + K_p e + I,      e = v_ref - v,
+ *     K_p = m_eff / tau,   dI/dt = (K_p / T_i) e   (not integrated while the command is beyond a
+ *                                                   pedal stop in the direction of e: anti-windup)
  *
- * The powertrain and the brakes answer the pedals with a first-order lag (actuator_tau_s; 0 = at once):
- * the force applied is acc_applied F_avail(v) and brake_applied F_brake_max, with
+ * a_ff is the driver's anticipation: the target acceleration smoothed and read ahead by the preview
+ * time, computed by the importer from the whole trace (dynotools/fmu/simulate.py).
+ * The command u_cmd = F_des / F_avail(v) (F_des >= 0) or F_des / F_brake_max (F_des < 0) moves one
+ * signed pedal u (> 0 accelerator, < 0 brake, |u| <= 1) through an actuator:
+ * du/dt = clamp((u_cmd - u) / pedal_tau_s, +-pedal_rate_max_per_s). The powertrain and the brakes
+ * answer the pedals with a first-order lag (actuator_tau_s; 0 = at once): the force applied is
+ * acc_applied F_avail(v) and brake_applied F_brake_max, with
  * d(acc_applied)/dt = (pedal_acc - acc_applied) / actuator_tau_s (likewise for the brake), integrated
- * exactly over each substep. The driver's feed-forward cannot see the lag; its PI closes the gap.
- *
- * F_des >= 0 is asked of the powertrain (pedal_acc = F_des / F_avail(v), at most 1), F_des < 0 of the
- * brakes (pedal_brake = -F_des / F_brake_max, at most 1). Standing with v_ref = 0 and a_ref <= 0, the
- * driver holds the brake at brake_hold_fraction and resets I. With driver_enable < 0.5 both pedals
- * are released (the vehicle coasts) and I is reset.
+ * exactly over each substep. Standing with v_ref = 0 and a_ref <= 0, the driver commands the brake
+ * at brake_hold_fraction and resets I. With driver_enable < 0.5 both pedals are released at once
+ * (the vehicle coasts) and I is reset. See README.md, Driver, for the defaults and their source.
  */
 
 #include "model.h"
@@ -35,14 +37,6 @@
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
-
-/* pedal actuator defaults (README.md, Driver) */
-#ifndef PEDAL_TAU_S_DEFAULT
-#define PEDAL_TAU_S_DEFAULT 0.1
-#endif
-#ifndef PEDAL_RATE_MAX_DEFAULT
-#define PEDAL_RATE_MAX_DEFAULT 2.0
-#endif
 
 void model_set_defaults(ModelData *m) {
     memset(m, 0, sizeof(*m));
@@ -62,8 +56,8 @@ void model_set_defaults(ModelData *m) {
     m->driver_ff_gain = 1.0;
     m->brake_hold_fraction = 0.2;
     m->actuator_tau_s = 0.15;
-    m->pedal_tau_s = PEDAL_TAU_S_DEFAULT;
-    m->pedal_rate_max_per_s = PEDAL_RATE_MAX_DEFAULT;
+    m->pedal_tau_s = 0.05;       /* README.md, Driver: how the pedal defaults were chosen */
+    m->pedal_rate_max_per_s = 4.0;
     m->v_ref = 0.0;
     m->a_ref = 0.0;
     m->a_ff = 0.0;
@@ -94,7 +88,7 @@ int model_check_parameters(const ModelData *m, char *message, size_t size) {
         {"brake_hold_fraction", m->brake_hold_fraction, 0.0, 1.0, 0},
         {"actuator_tau_s", m->actuator_tau_s, 0.0, 10.0, 0},
         {"pedal_tau_s", m->pedal_tau_s, 0.0, 10.0, 0},
-        {"pedal_rate_max_per_s", m->pedal_rate_max_per_s, 0.0, 1000.0, 1},
+        {"pedal_rate_max_per_s", m->pedal_rate_max_per_s, 0.0, 1e6, 1},
     };
     size_t i;
     for (i = 0; i < sizeof(checks) / sizeof(checks[0]); i++) {
@@ -135,6 +129,11 @@ void model_initialize(ModelData *m) {
     if (m->acc_applied < 0.0) m->acc_applied = 0.0; /* downhill: the grade alone keeps it rolling */
     m->brake_applied = 0.0;
     m->pedal = m->acc_applied;
+    if (m->v <= 0.0) {
+        /* a vehicle that starts at rest starts with the brake held */
+        m->pedal = -m->brake_hold_fraction;
+        m->brake_applied = m->brake_hold_fraction;
+    }
     m->a = 0.0;
     m->F_wheel = 0.0;
     m->P_wheel = 0.0;

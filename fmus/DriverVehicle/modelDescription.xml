@@ -152,14 +152,14 @@
     <!-- 33 --><ScalarVariable name="grade" valueReference="4" causality="input" variability="continuous" description="Road grade, rise over run as a fraction (0.05 = 5 %), positive uphill: adds m g sin(atan(grade)) to the road load">
       <Real start="0" min="-1" max="1"/>
     </ScalarVariable>
-    <!-- 34 --><ScalarVariable name="a_ff" valueReference="5" causality="input" variability="continuous" description="Driver's feed-forward acceleration: the target acceleration as the driver anticipates it, smoothed and read ahead by the preview time (dynotools simulate sends the smoothed target acceleration 1 s ahead); 0 if not fed">
+    <!-- 34 --><ScalarVariable name="a_ff" valueReference="5" causality="input" variability="continuous" description="Driver's feed-forward acceleration: the target acceleration as the driver anticipates it, smoothed and read ahead by the preview time (dynotools simulate sends the target acceleration smoothed over 0.25 s, 0.1 s ahead); 0 if not fed">
       <Real unit="m/s2" start="0" min="-100" max="100"/>
     </ScalarVariable>
     <!-- 35 --><ScalarVariable name="pedal_tau_s" valueReference="115" causality="parameter" variability="fixed" initial="exact" description="First-order lag of the pedal position behind the driver's command (pedal actuator or foot); 0 = immediate">
-      <Real unit="s" start="0.1" min="0" max="10"/>
+      <Real unit="s" start="0.05" min="0" max="10"/>
     </ScalarVariable>
     <!-- 36 --><ScalarVariable name="pedal_rate_max_per_s" valueReference="116" causality="parameter" variability="fixed" initial="exact" description="Largest pedal speed, full travel per second (accelerator and brake; a move from one pedal to the other passes 0)">
-      <Real unit="1/s" start="2" min="0" max="1000"/>
+      <Real unit="1/s" start="4" min="0" max="1e+06"/>
     </ScalarVariable>
   </ModelVariables>
 
