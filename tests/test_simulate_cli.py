@@ -59,7 +59,7 @@ def test_param_and_map_options(cli, fmu_path):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--map", "v=speed"], "no variable 'speed' for v (mapped to 'speed'); inputs: v_ref, a_ref, driver_enable, grade;"),
+    (["--map", "v=speed"], "no variable 'speed' for v (mapped to 'speed'); inputs: v_ref, a_ref, driver_enable, grade, a_ff;"),
     (["--param", "mass_kg=0"], "mass_kg = 0: must be > 0"),
 ])
 def test_fmu_errors_exit_6_with_one_line(cli, fmu_path, args, needle):
