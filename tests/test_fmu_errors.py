@@ -186,7 +186,7 @@ def test_fmu_that_fails_during_the_run(tmp_path):
             model.step(0.1, {"v_ref": 1.0})
         model.reset()
         assert model.time_s == 0.0
-        assert model.step(0.1, {"v_ref": 1.0})["v"] > 0.0
+        assert model.step(0.5, {"v_ref": 1.0})["v"] > 0.0  # from the brake held at rest to moving off
 
 
 def test_fmu_model_reset_repeats_the_run(fmu_path):
