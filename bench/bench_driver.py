@@ -9,7 +9,8 @@ Measured in one run, at the default 10 ms communication step:
 - ``baseline``: the model of commit 22efb58 (its sources from git, built into a temporary folder with
   today's build code): feed-forward of the unsmoothed interval slope, no pedal actuator;
 - ``default``: today's model with its defaults (preview, smoothed feed-forward, pedal lag and rate limit);
-- ``smooth``: today's model with a long preview and window (``SMOOTH``), to show what fewer reversals cost;
+- ``smooth``: today's model with a long preview and window and a soft speed loop (``SMOOTH``), to show
+  what fewer reversals cost;
 - ``sample-exact bound``: no simulation; the pedal a driver needs to hold in each 1 s interval of the
   cycle to reach every sample exactly (m_eff a_j + F_road over F_avail, or over the brake force),
   counted with the same gap: the fewest reversals of any driver that follows the cycle's samples.
@@ -44,7 +45,7 @@ BASELINE_COMMIT = "22efb58"
 VEHICLES = ("weak30kw", "paper")
 CRUISE_S = (150.0, 470.0)
 GAPS = (0.05, 0.10)
-SMOOTH = {"preview_s": 1.0, "smoothing_s": 3.0}
+SMOOTH = {"preview_s": 1.0, "smoothing_s": 3.0, "parameters": {"driver_tau_s": 3.0, "driver_ti_s": 20.0}}
 ROOT = Path(__file__).resolve().parent.parent
 
 
