@@ -166,7 +166,8 @@ class DynoSim:
         dt = span / n
         for _ in range(n):
             v_ref, a_ref = self._reference(self.sim_time_s, now)
-            inputs = {"v_ref": v_ref, "a_ref": a_ref}
+            # the dyno's driver anticipates what the setpoint says: its acceleration (no preview beyond it)
+            inputs = {"v_ref": v_ref, "a_ref": a_ref, "a_ff": a_ref}
             if self.grade_received:        # the road grade the setpoints carry, to the model's grade input
                 inputs["grade"] = self.setpoint.grade if self.setpoint is not None else 0.0
             self.outputs = self.model.step(dt, inputs)

@@ -30,10 +30,10 @@ from pathlib import Path
 from ..errors import FmuError, InputError
 from ..vehicle import Vehicle, powertrain_limits
 
-INPUT_ROLES = ("v_ref", "a_ref", "driver_enable")
+INPUT_ROLES = ("v_ref", "a_ref", "a_ff", "driver_enable")
 OUTPUT_ROLES = ("v", "a", "s", "F_wheel", "P_wheel", "pedal_acc", "pedal_brake")
 REQUIRED_ROLES = ("v_ref", "v")
-ROLE_UNITS = {"v_ref": "m/s", "a_ref": "m/s^2", "driver_enable": "true = driver on, false = pedals released",
+ROLE_UNITS = {"v_ref": "m/s", "a_ref": "m/s^2", "a_ff": "m/s^2 (the driver's feed-forward)", "driver_enable": "true = driver on, false = pedals released",
               "v": "m/s", "a": "m/s^2", "s": "m", "F_wheel": "N", "P_wheel": "W", "pedal_acc": "0..1",
               "pedal_brake": "0..1"}
 
