@@ -1,11 +1,16 @@
 """The ``dynotools`` click group and the helpers every command shares.
 
-Commands live in the sibling modules (one per area) and attach themselves to :data:`main`.
+Commands live in the sibling modules (one per area) and attach themselves to :data:`main` when
+imported. The group imports a command's module only when that command runs (:data:`COMMANDS` says
+which module holds which command, and its one-line help for ``dynotools --help``), so a command
+pays only for the libraries it uses: ``dynotools measures`` imports neither casadi, fmpy,
+matplotlib nor python-can.
 A :class:`~dynotools.errors.DynotoolsError` becomes one line on stderr and its exit code.
 """
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 
@@ -46,12 +51,83 @@ def _usage_errors_in_one_line(run):
         raise OneLineUsageError(prefix + err.format_message()) from None
 
 
+#: top-level command -> (module that defines it, the first paragraph of its help for ``dynotools --help``).
+#: A module is imported when one of its commands runs; tests/test_startup.py checks this table against
+#: the commands themselves.
+COMMANDS = {
+    "compare": ("dynotools.cli.dyno", "Compare a replay's MCAP LOG with its target cycle."),
+    "cycles": ("dynotools.cli.cycles",
+               "List the built-in cycles: samples, duration, distance, max and mean speed, source."),
+    "demo": ("dynotools.cli.dyno", "The whole chain, with no hardware."),
+    "driver-aid": ("dynotools.cli.driveraid", "The driver's-aid page without a dyno."),
+    "dyno-sim": ("dynotools.cli.dyno", "A simulated chassis dyno on the CAN bus."),
+    "export": ("dynotools.cli.runs",
+               "Export a replay's MCAP LOG to another format, picked by the output's suffix."),
+    "fmu": ("dynotools.cli.fmu",
+            "Build and inspect FMUs (the driver+vehicle FMU and any FMI 2.0 or 3.0 Co-Simulation FMU)."),
+    "generate": ("dynotools.cli.generate", "Generate driving cycles from recorded drives with a Markov chain "
+                                           "(Nyberg, Frisk, Nielsen, IFAC World Congress 2014)."),
+    "measures": ("dynotools.cli.cycles",
+                 "The characterizing measures of each CYCLE for a vehicle (Nyberg et al., IEEE TVT 2017)."),
+    "replay": ("dynotools.cli.dyno", "Replay CYCLE to a dyno over CAN."),
+    "resample": ("dynotools.cli.cycles", "Interpolate CYCLE (any step, uniform or not) linearly onto a uniform "
+                                         "step of --step-s seconds."),
+    "roadload": ("dynotools.cli.roadload", "Road load from coastdowns (GTR 15 Annex 4, SAE J2263) and the dyno "
+                                           "setting that reproduces it."),
+    "show": ("dynotools.cli.cycles",
+             "Plot CYCLE's speed trace with its traction regions shaded (like Fig. 2 of Nyberg et al.)."),
+    "simulate": ("dynotools.cli.fmu",
+                 "Drive CYCLE with a driver+vehicle FMU in closed loop and report the drive quality."),
+    "sweep": ("dynotools.cli.sweep",
+              "Measures, transformations (--like) and FMU checks (--simulate) over every cycle x vehicle pair."),
+    "transform": ("dynotools.cli.transform",
+                  "Transform CYCLE into an equivalent cycle (Nyberg, Frisk, Nielsen, IEEE TVT 2017)."),
+    "variants": ("dynotools.cli.variants", "N different cycles, each equivalent to CYCLE for the vehicle."),
+    "wltc": ("dynotools.cli.procedures", "The WLTC the vehicle must drive (UN GTR No. 15, Amendment 5, Annex 1)."),
+}
+
+
+def load_all_commands() -> None:
+    """Import every command module (each attaches its commands to :data:`main`)."""
+    for module, _help in COMMANDS.values():
+        importlib.import_module(module)
+
+
 class DynotoolsGroup(click.Group):
-    """A click group that turns user errors into one line and a documented exit code.
+    """A click group that turns user errors into one line and a documented exit code, and imports a
+    command's module only when the command is looked up (``lazy_commands``: name -> (module, help)).
 
     Errors from the package (:class:`~dynotools.errors.DynotoolsError`) and click's usage errors alike:
-    ``dynotools: error: ...`` on stderr, one line, no traceback.
+    ``dynotools: error: ...`` on stderr, one line, no traceback. ``--help`` lists the lazy commands
+    with their help from the table, without importing them.
     """
+
+    def __init__(self, *args, lazy_commands=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lazy_commands = dict(lazy_commands or {})
+
+    def list_commands(self, ctx):
+        return sorted({*self.commands, *self.lazy_commands})
+
+    def get_command(self, ctx, cmd_name):
+        if cmd_name not in self.commands and cmd_name in self.lazy_commands:
+            importlib.import_module(self.lazy_commands[cmd_name][0])  # attaches its commands to this group
+        return self.commands.get(cmd_name)
+
+    def format_commands(self, ctx, formatter) -> None:
+        """click's command list, with a stand-in that carries the table's help for a command not imported."""
+        loaded = self.commands
+
+        class Listing(click.Group):
+            def list_commands(inner, ctx):
+                return self.list_commands(ctx)
+
+            def get_command(inner, ctx, cmd_name):
+                if cmd_name in loaded:
+                    return loaded[cmd_name]
+                return click.Command(cmd_name, help=self.lazy_commands[cmd_name][1])
+
+        Listing(self.name).format_commands(ctx, formatter)
 
     def make_context(self, info_name, args, parent=None, **extra):
         return _usage_errors_in_one_line(lambda: super(DynotoolsGroup, self).make_context(
@@ -71,7 +147,7 @@ class DynotoolsGroup(click.Group):
             sys.exit(2)
 
 
-@click.group(cls=DynotoolsGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(cls=DynotoolsGroup, lazy_commands=COMMANDS, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="dynotools")
 def main():
     """Driving cycles on a chassis dynamometer.
