@@ -18,6 +18,7 @@ import click
 
 from .. import __version__
 from ..errors import DynotoolsError
+from ..pipelines.workers import pin_blas_threads
 
 
 def one_line(text) -> str:
@@ -128,6 +129,12 @@ class DynotoolsGroup(click.Group):
                 return click.Command(cmd_name, help=self.lazy_commands[cmd_name][1])
 
         Listing(self.name).format_commands(ctx, formatter)
+
+    def main(self, *args, **kwargs):
+        """Run the command line: BLAS on one thread (:func:`dynotools.pipelines.workers.pin_blas_threads`,
+        before a command imports numpy; its extra threads only spin on this package's small problems)."""
+        pin_blas_threads()
+        return super().main(*args, **kwargs)
 
     def make_context(self, info_name, args, parent=None, **extra):
         return _usage_errors_in_one_line(lambda: super(DynotoolsGroup, self).make_context(

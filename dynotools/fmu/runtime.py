@@ -16,13 +16,22 @@ or Float64 (FMI 3.0) variables; ``driver_enable`` is a Boolean (the DriverVehicl
 FMU may have a Real one) and takes True/False (or 1/0). Every problem with the FMU (not a zip, Model
 Exchange only, no binary for this platform, a missing variable, a failing FMI call) is an
 :class:`~dynotools.errors.FmuError` with one line that names the FMU.
+
+Inside :func:`warm_instances` a thread keeps its FMU instances warm: closing an :class:`FmuModel`
+terminates the instance and keeps it, and the next :class:`FmuModel` of the same FMU file in that thread
+resets it (fmi2Reset / fmi3Reset: every variable back to its start value) and initializes it with its
+own parameters, instead of unpacking the archive, loading the binary and instantiating again. A sweep's
+worker drives all its cycles on one instance this way (:mod:`dynotools.pipelines.sweep`).
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import ctypes
 import math
 import shutil
+import threading
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -302,7 +311,8 @@ class FmuModel:
     ``get_real``, ``do_step`` ...), ``roles`` (role -> fmpy ScalarVariable),
     ``input_roles`` (the input roles the FMU has), ``output_names`` and ``output_vrs`` (what
     :meth:`outputs` returns, in order, and their value references), ``parameters`` (name ->
-    (value reference, value) as set), ``messages`` (the FMU's last warning and error log lines).
+    (value reference, value) as set), ``messages`` (the FMU's last warning and error log lines),
+    ``reused_instance`` (True when the model took a warm instance and reset it, see :func:`warm_instances`).
     """
 
     def __init__(self, fmu_path=None, parameters=None, variable_map=None, defaults=None,
@@ -311,7 +321,8 @@ class FmuModel:
             from .build import default_fmu
 
             fmu_path = default_fmu()
-        self.info = read_fmu(fmu_path)
+        self._warm_key = _warm_key(fmu_path) if _warm.active else None
+        self.info = _warm_info(self._warm_key, fmu_path) if self._warm_key else read_fmu(fmu_path)
         self.path = self.info.path
         self.fmi_version = self.info.model_description.fmiVersion
         self.fmi_functions = FMI_FUNCTIONS[self.fmi_version]
@@ -325,6 +336,7 @@ class FmuModel:
         self._initialized = False
         self._failed = False
         self._closed = False
+        self.reused_instance = False
         md = self.info.model_description
         self.input_roles = [r for r in INPUT_ROLES if r in self.roles]
         # every Real output of the FMU is read; roles come first under their role names
@@ -379,6 +391,8 @@ class FmuModel:
             del self.messages[:-20]
 
     def _open(self) -> None:
+        if self._warm_key is not None and self._take_warm():
+            return
         md = self.info.model_description
         self._unzip_dir = _extract(self.path)
         if self.fmi_version == "2.0":
@@ -504,10 +518,14 @@ class FmuModel:
         self._initialize()
 
     def close(self) -> None:
-        """Terminate and free the instance, unload the library, remove the extracted files."""
+        """Terminate and free the instance, unload the library, remove the extracted files (inside
+        :func:`warm_instances`: terminate it and keep it for the next model of the same FMU file)."""
         if self._closed:
             return
         self._closed = True
+        if self._warm_key is not None and self._release_warm():
+            self._fmu = None
+            return
         fmu, self._fmu = self._fmu, None
         if fmu is not None:
             try:
@@ -524,6 +542,50 @@ class FmuModel:
                 pass
         if self._unzip_dir:
             shutil.rmtree(self._unzip_dir, ignore_errors=True)
+
+    @property
+    def unpacked_dir(self) -> Path | None:
+        """The folder the FMU archive is unpacked into (removed when the instance is freed)."""
+        return Path(self._unzip_dir) if self._unzip_dir else None
+
+    # -- warm instances (see warm_instances)
+
+    def _take_warm(self) -> bool:
+        """Take this thread's idle instance of the same FMU file, reset it and initialize it with this
+        model's parameters. False if there is none or it does not come back (it is freed then)."""
+        idle = _warm.idle.pop(self._warm_key, None)
+        if idle is None:
+            return False
+        self._fmu, self._unzip_dir, self._keep_alive = idle.fmu, idle.unzip_dir, idle.keep_alive
+        self.messages = idle.messages  # the list the instance's logger callback appends to
+        self.messages.clear()
+        try:
+            self._raw = self.raw_functions()
+            self._call(self.fmi_functions["reset"], self._fmu.reset)
+            self._initialize()
+        except FmuError:
+            self._fmu = self._unzip_dir = None
+            self.messages = []
+            idle.free()
+            return False
+        self.reused_instance = True
+        return True
+
+    def _release_warm(self) -> bool:
+        """Terminate the instance and keep it idle for this thread (one per FMU file); False (the caller
+        frees it) if the run failed, it was never initialized, or an idle one is already kept."""
+        fmu = self._fmu
+        if fmu is None or not self._initialized or self._failed or self._warm_key in _warm.idle:
+            return False
+        try:
+            fmu.terminate()
+        except Exception:
+            self._failed = True  # freed by close() without a second fmi2Terminate
+            return False
+        keep_alive = getattr(self, "_keep_alive", None) or (getattr(self, "_log_callback", None),
+                                                            getattr(self, "_callbacks", None))
+        _warm.idle[self._warm_key] = _IdleInstance(fmu, self._unzip_dir, keep_alive, self.messages)
+        return True
 
     def __enter__(self):
         return self
@@ -576,6 +638,102 @@ class FmuModel:
         """Record a failure seen by a raw call and return the error to raise."""
         self._failed = True
         return FmuError(self._failure(what))
+
+
+# --------------------------------------------------------------------------------------------- warm instances
+
+class _WarmState(threading.local):
+    """Per thread: whether :func:`warm_instances` is active, the idle instances and the FMU descriptions
+    read, by FMU file (:func:`_warm_key`)."""
+
+    def __init__(self):
+        self.active = False
+        self.idle: dict = {}
+        self.infos: dict = {}
+        with _ALL_IDLE_LOCK:
+            _ALL_IDLE.append(self.idle)
+
+
+#: every thread's idle instances, freed at exit (a thread's pool outlives nothing else)
+_ALL_IDLE: list = []
+_ALL_IDLE_LOCK = threading.Lock()
+_warm = _WarmState()
+
+
+@dataclass
+class _IdleInstance:
+    """A terminated FMU instance kept for reuse: the FMPy slave, its unpacked folder, the ctypes
+    callbacks the FMU holds pointers to, and the list its logger writes to."""
+
+    fmu: object
+    unzip_dir: str
+    keep_alive: object
+    messages: list
+
+    def free(self) -> None:
+        try:
+            self.fmu.freeInstance()
+        except Exception:
+            pass
+        shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+
+def _warm_key(fmu_path):
+    """An FMU file as a key of the warm pools: resolved path, modification time and size (a rebuilt
+    file is another FMU). None when it cannot be read (the cold path then says why)."""
+    try:
+        path = Path(fmu_path).resolve()
+        stat = path.stat()
+    except OSError:
+        return None
+    return (str(path), stat.st_mtime_ns, stat.st_size)
+
+
+def _warm_info(key, fmu_path) -> FmuInfo:
+    """:func:`read_fmu` of a warm pool's FMU, read once per thread."""
+    info = _warm.infos.get(key)
+    if info is None:
+        info = _warm.infos[key] = read_fmu(fmu_path)
+    return info
+
+
+@contextlib.contextmanager
+def warm_instances():
+    """Keep this thread's FMU instances warm while the block runs (see the module docstring).
+
+    An :class:`FmuModel` opened in the block takes the thread's idle instance of its FMU file, if there
+    is one, and resets it (fmi2Reset / fmi3Reset, then its parameters and initialization as for a new
+    instance: FMI 2.0 section 4.2.4, FMI 3.0 section 4.2.4); closing it terminates the instance and keeps
+    it. The instance keeps the name it was instantiated with. A run that failed is not kept. Results
+    equal those of a fresh instance for an FMU whose reset restores its start values, as the FMI standard
+    requires (tests/test_warm_fmu.py checks it for the DriverVehicle FMU). Idle instances stay with the
+    thread after the block, for its next block, and are freed by :func:`close_warm_instances` or at exit.
+    """
+    previous = _warm.active
+    _warm.active = True
+    try:
+        yield
+    finally:
+        _warm.active = previous
+
+
+def close_warm_instances() -> None:
+    """Free this thread's idle FMU instances (and forget the FMU descriptions it read)."""
+    idle = list(_warm.idle.values())
+    _warm.idle.clear()
+    _warm.infos.clear()
+    for instance in idle:
+        instance.free()
+
+
+@atexit.register
+def _free_all_idle() -> None:
+    with _ALL_IDLE_LOCK:
+        pools = list(_ALL_IDLE)
+    for pool in pools:
+        while pool:
+            _key, instance = pool.popitem()
+            instance.free()
 
 
 def _fmi3_raw_functions(address):

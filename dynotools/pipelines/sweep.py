@@ -2,7 +2,10 @@
 
 One code path for every executor: items are submitted through the ``concurrent.futures.Executor``
 interface, which a local ``ProcessPoolExecutor`` and a Dask ``distributed.Client.get_executor()``
-both provide. An item that fails is a row with its error; it never stops the sweep.
+both provide. An item that fails is a row with its error; it never stops the sweep. A worker (process,
+or thread of a Dask worker) keeps one FMU instance and resets it between pairs
+(:func:`dynotools.fmu.runtime.warm_instances`); local workers run BLAS on one thread
+(:mod:`dynotools.pipelines.workers`).
 """
 
 from __future__ import annotations
@@ -93,9 +96,11 @@ def run_item(item: SweepItem) -> dict:
             checked = result.cycle
         if item.simulate:
             stage = "simulate"
+            from ..fmu.runtime import warm_instances
             from ..fmu.simulate import assess_simulation, simulate_cycle
 
-            sim = simulate_cycle(checked, vehicle, step_s=item.step_s)
+            with warm_instances():  # this worker's FMU instance, reset for each pair
+                sim = simulate_cycle(checked, vehicle, step_s=item.step_s)
             report = assess_simulation(sim, vehicle)
             save_cycle(sim.driven, folder / "driven.csv")
             _write_json(folder / "check.json", report)
