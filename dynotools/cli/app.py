@@ -111,8 +111,11 @@ class DynotoolsGroup(click.Group):
         return sorted({*self.commands, *self.lazy_commands})
 
     def get_command(self, ctx, cmd_name):
-        if cmd_name not in self.commands and cmd_name in self.lazy_commands:
-            importlib.import_module(self.lazy_commands[cmd_name][0])  # attaches its commands to this group
+        if cmd_name not in self.commands:
+            if cmd_name in self.lazy_commands:
+                importlib.import_module(self.lazy_commands[cmd_name][0])  # attaches its commands to this group
+            else:  # not in the table (or a typo): every module, so that no command is out of reach
+                load_all_commands()
         return self.commands.get(cmd_name)
 
     def format_commands(self, ctx, formatter) -> None:
