@@ -16,9 +16,11 @@ BLAS thread.
 The sweep: ``--pairs`` cycle x vehicle pairs (default 500): ECE 15 speed-scaled by distinct factors
 (0.80 .. 1.10, one CSV each) x the vehicles ``paper`` and ``weak30kw``, FMU check at the default 10 ms
 step. Pairs per second = pairs / wall time of the whole ``sweep`` process (start-up included). CPU
-time: all the processes of the configuration (scheduler, workers, sweep), from their rusage.
+time: all the processes of the configuration (scheduler, workers, sweep), from their rusage; on a
+machine that others load too it is the steadier figure. ``--rounds N`` repeats the comparison with the
+order of the two codes swapped each round (base first in odd rounds).
 
-    python3 bench/bench_sweep_dask.py [--pairs 500] [--nworkers 2] [--local] [--base REV]
+    python3 bench/bench_sweep_dask.py [--pairs 500] [--nworkers 2] [--rounds 1] [--local] [--base REV]
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import json
 import os
 import resource
 import signal
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -165,6 +168,7 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=500)
     parser.add_argument("--nworkers", type=int, default=2)
     parser.add_argument("--local", action="store_true", help="also compare on a local process pool")
+    parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--base", default=None)
     opts = parser.parse_args()
     base_rev = opts.base or fork_point()
@@ -181,24 +185,33 @@ def main() -> None:
             run_local(tree, tmp, cycles[:1], 1, "warmup")
             subprocess.run(["rm", "-rf", str(tmp / "out-local-warmup")], check=True)
         runs = [("dask", run_on_dask)] + ([("local", run_local)] if opts.local else [])
-        for executor, run in runs:
-            for name, tree in trees.items():
-                label = f"{executor}-{'base' if tree == base_tree else 'new'}"
-                results.append((executor, name, run(tree, tmp, cycles, opts.nworkers, label)))
+        for round_no in range(1, opts.rounds + 1):
+            order = list(trees.items()) if round_no % 2 else list(trees.items())[::-1]
+            for executor, run in runs:
+                for name, tree in order:
+                    label = f"{executor}-{'base' if tree == base_tree else 'new'}-{round_no}"
+                    result = run(tree, tmp, cycles, opts.nworkers, label)
+                    result["round"] = round_no
+                    results.append((executor, name, result))
+                    print(f"round {round_no} {executor} {name}: {result['wall_s']:.1f} s wall, "
+                          f"{result['cpu_s']:.1f} s CPU, load {os.getloadavg()[0]:.1f}", file=sys.stderr)
     print(f"# sweep --simulate, {pairs} pairs ({n_cycles} cycles x {len(VEHICLES)} vehicles), {today()}, "
           f"{machine()}, {opts.nworkers} workers x 1 thread, load average {os.getloadavg()[0]:.1f}\n")
-    print("| date | machine | executor | code | pairs | wall s | pairs/s | CPU s | worker OPENBLAS_NUM_THREADS |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| date | machine | executor | code | round | pairs | wall s | pairs/s | CPU s | CPU ms/pair "
+          "| worker OPENBLAS_NUM_THREADS |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     short = machine().split(",")[0] + f", {os.cpu_count()} cores"
     for executor, name, r in results:
-        print(f"| {today()} | {short} | {executor} | {name} | {pairs} | {r['wall_s']:.1f} | "
-              f"{pairs / r['wall_s']:.2f} | {r['cpu_s']:.1f} | {r['blas']} |")
-    for executor in {e for e, _, _ in results}:
-        rows = [r for e, _, r in results if e == executor]
-        same = rows[0]["rows"] == rows[1]["rows"]
-        speedup = rows[0]["wall_s"] / rows[1]["wall_s"]
-        print(f"\n{executor}: this tree {speedup:.2f}x the pairs/s of the base; results.csv "
-              f"{'identical' if same else 'DIFFERENT'}")
+        print(f"| {today()} | {short} | {executor} | {name} | {r['round']} | {pairs} | {r['wall_s']:.1f} | "
+              f"{pairs / r['wall_s']:.2f} | {r['cpu_s']:.1f} | {1000 * r['cpu_s'] / pairs:.0f} | {r['blas']} |")
+    for executor in sorted({e for e, _, _ in results}):
+        base = [r for e, n, r in results if e == executor and n.startswith("base")]
+        new = [r for e, n, r in results if e == executor and not n.startswith("base")]
+        same = all(r["rows"] == base[0]["rows"] for r in base + new)
+        wall = statistics.median(r["wall_s"] for r in base) / statistics.median(r["wall_s"] for r in new)
+        cpu = statistics.median(r["cpu_s"] for r in base) / statistics.median(r["cpu_s"] for r in new)
+        print(f"\n{executor}: this tree {wall:.2f}x the pairs/s of the base (median wall times), "
+              f"{cpu:.2f}x the pairs per CPU second; results.csv {'identical' if same else 'DIFFERENT'}")
 
 
 if __name__ == "__main__":

@@ -120,18 +120,9 @@ class DynotoolsGroup(click.Group):
 
     def format_commands(self, ctx, formatter) -> None:
         """click's command list, with a stand-in that carries the table's help for a command not imported."""
-        loaded = self.commands
-
-        class Listing(click.Group):
-            def list_commands(inner, ctx):
-                return self.list_commands(ctx)
-
-            def get_command(inner, ctx, cmd_name):
-                if cmd_name in loaded:
-                    return loaded[cmd_name]
-                return click.Command(cmd_name, help=self.lazy_commands[cmd_name][1])
-
-        Listing(self.name).format_commands(ctx, formatter)
+        stand_ins = {name: click.Command(name, help=text) for name, (_module, text) in self.lazy_commands.items()
+                     if name not in self.commands}
+        click.Group(self.name, commands={**stand_ins, **self.commands}).format_commands(ctx, formatter)
 
     def main(self, *args, **kwargs):
         """Run the command line: BLAS on one thread (:func:`dynotools.pipelines.workers.pin_blas_threads`,

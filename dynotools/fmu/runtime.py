@@ -337,6 +337,7 @@ class FmuModel:
         self._failed = False
         self._closed = False
         self.reused_instance = False
+        self._keep_alive = None  # a warm instance's ctypes callbacks (see _take_warm)
         md = self.info.model_description
         self.input_roles = [r for r in INPUT_ROLES if r in self.roles]
         # every Real output of the FMU is read; roles come first under their role names
@@ -582,8 +583,7 @@ class FmuModel:
         except Exception:
             self._failed = True  # freed by close() without a second fmi2Terminate
             return False
-        keep_alive = getattr(self, "_keep_alive", None) or (getattr(self, "_log_callback", None),
-                                                            getattr(self, "_callbacks", None))
+        keep_alive = self._keep_alive or (getattr(self, "_log_callback", None), getattr(self, "_callbacks", None))
         _warm.idle[self._warm_key] = _IdleInstance(fmu, self._unzip_dir, keep_alive, self.messages)
         return True
 
@@ -654,7 +654,7 @@ class _WarmState(threading.local):
             _ALL_IDLE.append(self.idle)
 
 
-#: every thread's idle instances, freed at exit (a thread's pool outlives nothing else)
+#: every thread's idle instances, so that they are freed at exit
 _ALL_IDLE: list = []
 _ALL_IDLE_LOCK = threading.Lock()
 _warm = _WarmState()
