@@ -3,7 +3,8 @@
 Goal: <= 0.12 s. Measured in the same run, by turns (so a loaded machine slows all of them alike):
 
 - ``python -c pass`` and ``python -c "import numpy"``: the interpreter and the one library ``measures``
-  cannot do without (the floor);
+  cannot do without (the floor), numpy also with ``OPENBLAS_NUM_THREADS=1`` as the command line sets it
+  (OpenBLAS then starts no threads when it loads);
 - ``measures`` from this tree;
 - ``measures`` from a base commit (``--base REV``, default the fork point of this branch and ``main``),
   exported with ``git archive`` into a temporary folder: today's code, which imports every command's
@@ -52,7 +53,8 @@ def fork_point() -> str:
     return out.stdout.strip()
 
 
-def timed(args, cwd, env) -> float:
+def timed(args, cwd, env, extra_env=None) -> float:
+    env = {**env, **(extra_env or {})}
     start = time.perf_counter()
     subprocess.run([sys.executable, *args], cwd=cwd, env=env, stdout=subprocess.DEVNULL, check=True)
     return time.perf_counter() - start
@@ -72,15 +74,17 @@ def main() -> None:
         cases = {
             "python -c pass": (["-c", "pass"], TREE),
             'python -c "import numpy"': (["-c", "import numpy"], TREE),
+            'OPENBLAS_NUM_THREADS=1 python -c "import numpy"': (["-c", "import numpy"], TREE,
+                                                              {"OPENBLAS_NUM_THREADS": "1"}),
             "dynotools measures nedc_1220 (this tree)": (COMMAND, TREE),
             f"dynotools measures nedc_1220 (base {base_rev[:10]})": (COMMAND, base_tree),
         }
-        for args, cwd in cases.values():  # compile the bytecode once, outside the timing
-            timed(args, cwd, env)
+        for case in cases.values():  # compile the bytecode once, outside the timing
+            timed(*case[:2], env, *case[2:])
         times = {name: [] for name in cases}
         for _ in range(opts.runs):
-            for name, (args, cwd) in cases.items():
-                times[name].append(timed(args, cwd, env))
+            for name, case in cases.items():
+                times[name].append(timed(*case[:2], env, *case[2:]))
     load = os.getloadavg()[0]
     print(f"# start-up, {today()}, {machine()}, load average {load:.1f}, median of {opts.runs} runs each\n")
     print("| date | machine | process | median wall s | min wall s |")
@@ -89,9 +93,9 @@ def main() -> None:
     for name, runs in times.items():
         print(f"| {today()} | {short} | `{name}` | {statistics.median(runs):.3f} | {min(runs):.3f} |")
     new = statistics.median(times["dynotools measures nedc_1220 (this tree)"])
-    floor = statistics.median(times['python -c "import numpy"'])
+    floor = statistics.median(times['OPENBLAS_NUM_THREADS=1 python -c "import numpy"'])
     print(f"\nmeasures: {new:.3f} s (goal <= {GOAL_S} s: {'met' if new <= GOAL_S else 'not met'}), "
-          f"{new - floor:+.3f} s over `import numpy`")
+          f"{new - floor:+.3f} s over `import numpy` with one BLAS thread")
 
 
 if __name__ == "__main__":
