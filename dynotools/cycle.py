@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import CycleFileError, InputError
+from .errors import ArgumentError, CycleFileError, InputError
 from .fileio import atomic_write
 from .physics import grade_from_percent
 from .resources import cycles_dir
@@ -216,15 +216,18 @@ class Cycle:
         return kr
 
 
-def resampled_count(span_s: float, dt_s: float, what: str = "--resample-s") -> int:
+def resampled_count(span_s: float, dt_s: float, what: str | None = None) -> int:
     """Samples of a uniform grid of step ``dt_s`` over ``span_s``; refuses a step that is not finite and
-    > 0, or that would give more than :data:`MAX_RESAMPLED_SAMPLES` samples (naming ``what``)."""
+    > 0, or that would give more than :data:`MAX_RESAMPLED_SAMPLES` samples, naming ``what`` (default:
+    an :class:`~dynotools.errors.ArgumentError` of the ``resample_dt_s`` argument)."""
+    def refuse(message):
+        return ArgumentError("resample_dt_s", message) if what is None else InputError(f"{what}: {message}")
+
     if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
-        raise InputError(f"{what}: the time step must be a finite number > 0 s, got {dt_s}")
+        raise refuse(f"the time step must be a finite number > 0 s, got {dt_s}")
     count = math.floor(span_s / dt_s + 1e-9) + 1
     if count > MAX_RESAMPLED_SAMPLES:
-        raise InputError(f"{what}: a step of {dt_s:g} s gives {count} samples over {span_s:g} s "
-                         f"(at most {MAX_RESAMPLED_SAMPLES})")
+        raise refuse(f"a step of {dt_s:g} s gives {count} samples over {span_s:g} s (at most {MAX_RESAMPLED_SAMPLES})")
     return int(count)
 
 
@@ -232,7 +235,7 @@ def resample(cycle: Cycle, dt_s: float) -> Cycle:
     """Linear interpolation of ``cycle`` onto a uniform grid of step ``dt_s`` (s) over the same span."""
     n_new = resampled_count(cycle.duration_s, dt_s)
     if n_new < MIN_SAMPLES:
-        raise InputError(f"--resample-s: resampled to {dt_s:g} s, {cycle.name!r} has only {n_new} sample(s)")
+        raise ArgumentError("resample_dt_s", f"resampled to {dt_s:g} s, {cycle.name!r} has only {n_new} sample(s)")
     t_new = cycle.t0_s + dt_s * np.arange(n_new)
     v_new = np.interp(t_new, cycle.time_s, cycle.speed_mps)
     grade = None if cycle.grade_profile is None else np.interp(t_new, cycle.time_s, cycle.grade_profile)

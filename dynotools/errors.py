@@ -35,6 +35,17 @@ class InputError(DynotoolsError):
     exit_code = 2
 
 
+class ArgumentError(InputError):
+    """A value given to a function is wrong. ``argument`` names the function's argument (``"parameters"``,
+    ``"variable_map"``, ``"resample_dt_s"``, ...), ``key`` the item of it (a parameter's name) if any, and
+    ``detail`` what is wrong. The message is ``ARGUMENT [KEY]: DETAIL``; the command line puts its own
+    option for the argument in front of the key instead."""
+
+    def __init__(self, argument: str, detail: str, key: str | None = None):
+        self.argument, self.key, self.detail = argument, key, detail
+        super().__init__(f"{argument} {key}: {detail}" if key else f"{argument}: {detail}")
+
+
 class CycleFileError(InputError):
     """A cycle CSV cannot be read. The message names file, line and fault."""
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dynotools.cycle import KMH_PER_MPS, load_cycle
-from dynotools.errors import FmuError, InputError
+from dynotools.errors import ArgumentError, FmuError, InputError
 from dynotools.fmu.build import build_fmu
 from dynotools.fmu.runtime import FmuModel, parse_parameters, parse_variable_map
 from dynotools.fmu.simulate import simulate_cycle
@@ -57,7 +57,7 @@ def test_user_fmu_needs_a_map_and_lists_its_variables(user_fmu):
         simulate_cycle(load_cycle("ece15"), "paper", fmu_path=user_fmu)
     message = str(err.value)
     assert "\n" not in message
-    assert "no variable 'v_ref' for v_ref" in message and "--map v_ref=NAME" in message
+    assert "no variable 'v_ref' for v_ref" in message and "map it as v_ref=NAME" in message
     assert "inputs: speed_target, accel_target, driver_enable" in message and "outputs: speed, a, s" in message
 
 
@@ -90,23 +90,28 @@ def test_map_to_a_missing_variable_or_wrong_causality(fmu_path):
 
 def test_unknown_and_bad_parameters(fmu_path):
     # a parameter name the FMU does not have is a bad option (exit 2), listing the ones it has
-    with pytest.raises(InputError, match=r"--param mass: .* has no Real parameter of that name \(parameters: mass_kg, "):
+    with pytest.raises(InputError, match=r"^parameters mass: .* has no Real parameter of that name \(parameters: mass_kg, "):
         FmuModel(fmu_path, parameters={"mass": 1500})
     # outside the min/max the model description declares: a bad option too, before the FMU is instantiated
-    with pytest.raises(InputError, match=r"--param mass_kg: -5 kg is outside the range of mass_kg that .* "
+    with pytest.raises(InputError, match=r"^parameters mass_kg: -5 kg is outside the range of mass_kg that .* "
                                          r"declares \(minimum 0 kg\)"):
         FmuModel(fmu_path, parameters={"mass_kg": -5})
-    with pytest.raises(InputError, match=r"--param rotating_inertia_factor: 0.5 is outside .* \(minimum 1\)"):
+    with pytest.raises(InputError, match=r"^parameters rotating_inertia_factor: 0.5 is outside .* \(minimum 1\)"):
         FmuModel(fmu_path, parameters={"rotating_inertia_factor": 0.5})
-    with pytest.raises(InputError, match=r"--param brake_hold_fraction: 1.5 is outside .* \(maximum 1\)"):
+    with pytest.raises(InputError, match=r"^parameters brake_hold_fraction: 1.5 is outside .* \(maximum 1\)"):
         FmuModel(fmu_path, parameters={"brake_hold_fraction": 1.5})
-    with pytest.raises(InputError, match=r"--param driver_tau_s: nan is not a finite number"):
+    with pytest.raises(InputError, match=r"^parameters driver_tau_s: nan is not a finite number"):
         FmuModel(fmu_path, parameters={"driver_tau_s": float("nan")})
-    # inside the declared range but refused by the model itself (mass must be > 0; FMI bounds are inclusive)
-    with pytest.raises(FmuError) as err:
+    # inside the declared range but refused by the model itself at initialisation (mass must be > 0; FMI
+    # bounds are inclusive): still the caller's value that is wrong, named with what the model says
+    with pytest.raises(ArgumentError) as err:
         FmuModel(fmu_path, parameters={"mass_kg": 0})
-    assert str(err.value).endswith("fmi2ExitInitializationMode failed at t = 0.000 s: mass_kg = 0: must be > 0")
-    with pytest.raises(InputError, match="--param driver_tau_s: 'fast' is not a number"):
+    assert err.value.argument == "parameters" and err.value.key == "mass_kg"
+    assert str(err.value).endswith("refuses it: mass_kg = 0: must be > 0")
+    # a value the model refuses that the caller did not give stays a failure of the FMU
+    with pytest.raises(FmuError, match="mass_kg = 0: must be > 0"):
+        FmuModel(fmu_path, defaults={"mass_kg": 0})
+    with pytest.raises(InputError, match="^parameters driver_tau_s: 'fast' is not a number"):
         parse_parameters(["driver_tau_s=fast"])
 
 

@@ -137,8 +137,8 @@ def test_variables_the_map_lacks_are_named_in_one_line(lag_car, cli):
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr
     message = lines[0]
-    assert "no variable 'v_ref' for v_ref (map it with --map v_ref=NAME)" in message
-    assert "no variable 'v' for v (map it with --map v=NAME)" in message
+    assert "no variable 'v_ref' for v_ref (map it as v_ref=NAME)" in message
+    assert "no variable 'v' for v (map it as v=NAME)" in message
     assert "inputs: speed_target; outputs: speed, distance; parameters: lag_s" in message
 
 

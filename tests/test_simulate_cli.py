@@ -60,7 +60,6 @@ def test_param_and_map_options(cli, fmu_path):
 
 @pytest.mark.parametrize("args,needle", [
     (["--map", "v=speed"], "no variable 'speed' for v (mapped to 'speed'); inputs: v_ref, a_ref, driver_enable, grade, a_ff;"),
-    (["--param", "mass_kg=0"], "mass_kg = 0: must be > 0"),
 ])
 def test_fmu_errors_exit_6_with_one_line(cli, fmu_path, args, needle):
     done = cli("simulate", "ece15", "--fmu", fmu_path, *args)
@@ -74,6 +73,13 @@ def test_unknown_parameter_is_a_bad_option_exit_2(cli, fmu_path):
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and "--param mass:" in done.stderr and "mass_kg" in done.stderr
     assert done.stdout == ""
+
+
+def test_parameter_the_model_refuses_at_initialisation_is_a_bad_option_exit_2(cli, fmu_path):
+    done = cli("simulate", "ece15", "--fmu", fmu_path, "--param", "mass_kg=0")
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and "--param mass_kg: " in done.stderr
+    assert done.stderr.rstrip().endswith("refuses it: mass_kg = 0: must be > 0") and done.stdout == ""
 
 
 def test_parameter_outside_the_declared_range_is_a_bad_option_exit_2(cli, fmu_path):

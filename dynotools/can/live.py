@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 
-from ..errors import InputError
+from ..errors import ArgumentError
 from ..runs.schema import LOGGED_TOPIC_SCHEMAS
 
 DEFAULT_LIVE_HOST = "127.0.0.1"
@@ -30,8 +30,8 @@ class LiveView:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
         except Exception as err:  # port in use, bad host, ...
             text = str(err).splitlines()[0] if str(err) else type(err).__name__
-            raise InputError(f"--live-port {port}: cannot start the Foxglove WebSocket server on "
-                             f"{host}: {text}") from None
+            raise ArgumentError("live_port", f"{port}: cannot start the Foxglove WebSocket server on "
+                                             f"{host}: {text}") from None
         self.host = host
         self.port = self.server.port
         self.channels = {

@@ -17,7 +17,7 @@ import sys
 import click
 
 from .. import __version__
-from ..errors import DynotoolsError
+from ..errors import ArgumentError, DynotoolsError
 from ..pipelines.workers import pin_blas_threads
 
 
@@ -56,7 +56,8 @@ def _usage_errors_in_one_line(run):
 #: A module is imported when one of its commands runs; tests/test_startup.py checks this table against
 #: the commands themselves.
 COMMANDS = {
-    "compare": ("dynotools.cli.dyno", "Compare a replay's MCAP LOG with its target cycle."),
+    "compare": ("dynotools.cli.runs",
+                "Compare a replay's MCAP LOG with its target cycle, or rate a RECORDING with --target."),
     "cycles": ("dynotools.cli.cycles",
                "List the built-in cycles: samples, duration, distance, max and mean speed, source."),
     "demo": ("dynotools.cli.dyno", "The whole chain, with no hardware."),
@@ -70,7 +71,10 @@ COMMANDS = {
                                            "(Nyberg, Frisk, Nielsen, IFAC World Congress 2014)."),
     "measures": ("dynotools.cli.cycles",
                  "The characterizing measures of each CYCLE for a vehicle (Nyberg et al., IEEE TVT 2017)."),
-    "replay": ("dynotools.cli.dyno", "Replay CYCLE to a dyno over CAN."),
+    "procedure": ("dynotools.cli.procedures", "Test procedures: cycles, phases of cycles and soaks in the order a "
+                                              "lab drives them (`replay PROCEDURE` runs one). Shipped: ftp75_lab "
+                                              "(40 CFR 86.137), wltp_class3b (UN GTR No. 15, Annex 6)."),
+    "replay": ("dynotools.cli.dyno", "Replay CYCLE, or the steps of a PROCEDURE, to a dyno over CAN."),
     "resample": ("dynotools.cli.cycles", "Interpolate CYCLE (any step, uniform or not) linearly onto a uniform "
                                          "step of --step-s seconds."),
     "roadload": ("dynotools.cli.roadload", "Road load from coastdowns (GTR 15 Annex 4, SAE J2263) and the dyno "
@@ -92,6 +96,34 @@ def load_all_commands() -> None:
     """Import every command module (each attaches its commands to :data:`main`)."""
     for module, _help in COMMANDS.values():
         importlib.import_module(module)
+
+
+#: the options that give a library function's argument (:class:`~dynotools.errors.ArgumentError`), by the
+#: name of the command's parameter; the first one the failing command has is named in front of the message
+ARGUMENT_OPTIONS = {
+    "parameters": ("params",),
+    "variable_map": ("variable_map",),
+    "resample_dt_s": ("resample_s", "step_s"),
+    "live_port": ("live_port",),
+}
+
+
+def _command_params(command) -> list:
+    """The parameters of ``command`` and, for a group, of its subcommands."""
+    params = list(command.params)
+    for sub in getattr(command, "commands", {}).values():
+        params += _command_params(sub)
+    return params
+
+
+def message_with_option(err: ArgumentError, command) -> str:
+    """``--OPTION [KEY]: detail`` when ``command`` has an option for the argument ``err`` is about."""
+    by_name = {p.name: p for p in _command_params(command) if isinstance(p, click.Option)} if command else {}
+    for name in ARGUMENT_OPTIONS.get(err.argument, ()):
+        if name in by_name:
+            option = max(by_name[name].opts, key=len)
+            return f"{option} {err.key}: {err.detail}" if err.key else f"{option}: {err.detail}"
+    return str(err)
 
 
 class DynotoolsGroup(click.Group):
@@ -138,7 +170,10 @@ class DynotoolsGroup(click.Group):
         try:
             return _usage_errors_in_one_line(lambda: super(DynotoolsGroup, self).invoke(ctx))
         except DynotoolsError as err:
-            click.echo(f"dynotools: error: {one_line(err)}", err=True)
+            text = str(err)
+            if isinstance(err, ArgumentError):
+                text = message_with_option(err, self.commands.get(ctx.invoked_subcommand or ""))
+            click.echo(f"dynotools: error: {one_line(text)}", err=True)
             sys.exit(err.exit_code)
         except OSError as err:
             if err.filename is None:  # not about a file: a bug or the system, keep the traceback
@@ -156,7 +191,8 @@ def main():
     Measures of Nyberg, Frisk and Nielsen (IEEE TVT 2017), equivalent-cycle transformation,
     driver+vehicle FMU feasibility checks, CAN setpoint replay to a dyno, MCAP logs for Foxglove.
 
-    A CYCLE argument is a CSV path (time_s,speed_kmh) or a built-in name (see `dynotools cycles`);
+    A CYCLE argument is a built-in name (see `dynotools cycles`) or a file: a CSV (time_s,speed_kmh, a
+    lab's export with other separators, units or columns, or distance_m,speed_kmh), an MDF4 or an .xlsx;
     a VEHICLE is a TOML path or a built-in name (`paper`, ...). Speeds are km/h at the command line and
     in files, SI inside.
     """

@@ -30,13 +30,14 @@ import atexit
 import contextlib
 import ctypes
 import math
+import re
 import shutil
 import threading
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import FmuError, InputError
+from ..errors import ArgumentError, FmuError, InputError
 from ..vehicle import Vehicle, powertrain_limits
 
 INPUT_ROLES = ("v_ref", "a_ref", "a_ff", "driver_enable")
@@ -75,7 +76,7 @@ def vehicle_parameters(vehicle: Vehicle) -> dict[str, float]:
     Road load and mass are taken as they are. Limits the vehicle file leaves out are derived by
     :func:`dynotools.vehicle.powertrain_limits`: tractive force ``m_eff a_max(0) + f0`` (the launch the
     a_max law asks for), power :func:`~dynotools.vehicle.implied_max_power_w`, brake force ``m g`` (1 g).
-    The driver parameters keep the FMU's start values (``driver_tau_s`` 0.5 s, ``driver_ti_s`` 4 s, ...) unless set with ``--param``.
+    The driver parameters keep the FMU's start values (``driver_tau_s`` 0.5 s, ``driver_ti_s`` 4 s, ...) unless given in ``parameters``.
     """
     limits = powertrain_limits(vehicle)
     force, power, brake = limits.max_tractive_force_n, limits.max_power_w, limits.max_brake_force_n
@@ -103,9 +104,9 @@ def parse_variable_map(text: str | None) -> dict[str, str]:
         role, sep, name = item.partition("=")
         role, name = role.strip(), name.strip()
         if not sep or not role or not name:
-            raise InputError(f"--map: {item!r} is not ROLE=NAME (e.g. v_ref=speed_target,v=speed)")
+            raise ArgumentError("variable_map", f"{item!r} is not ROLE=NAME (e.g. v_ref=speed_target,v=speed)")
         if role not in INPUT_ROLES + OUTPUT_ROLES:
-            raise InputError(f"--map: unknown role {role!r} (roles: {', '.join(INPUT_ROLES + OUTPUT_ROLES)})")
+            raise ArgumentError("variable_map", f"unknown role {role!r} (roles: {', '.join(INPUT_ROLES + OUTPUT_ROLES)})")
         mapping[role] = name
     return mapping
 
@@ -117,11 +118,11 @@ def parse_parameters(items) -> dict[str, float]:
         name, sep, value = str(item).partition("=")
         name = name.strip()
         if not sep or not name:
-            raise InputError(f"--param: {item!r} is not NAME=VALUE (e.g. driver_tau_s=0.8)")
+            raise ArgumentError("parameters", f"{item!r} is not NAME=VALUE (e.g. driver_tau_s=0.8)")
         try:
             values[name] = float(value)
         except ValueError:
-            raise InputError(f"--param {name}: {value.strip()!r} is not a number") from None
+            raise ArgumentError("parameters", f"{value.strip()!r} is not a number", key=name) from None
     return values
 
 
@@ -230,7 +231,7 @@ def _resolve_roles(info: FmuInfo, variable_map: dict | None):
         explicit = role in variable_map
         if variable is None:
             if explicit or role in REQUIRED_ROLES:
-                how = f"mapped to {name!r}" if explicit else f"map it with --map {role}=NAME"
+                how = f"mapped to {name!r}" if explicit else f"map it as {role}=NAME"
                 missing.append(f"no variable {name!r} for {role} ({how})")
             continue
         want_input = role in INPUT_ROLES
@@ -253,12 +254,18 @@ def _resolve_roles(info: FmuInfo, variable_map: dict | None):
 
 # --------------------------------------------------------------------------------------------- the instance
 
-def _check_declared_range(variable, value: float, where: str, fmu_path) -> None:
+def _check_declared_range(variable, value: float, where: str | None, fmu_path, argument: str | None = None,
+                          key: str | None = None) -> None:
     """Refuse ``value`` outside the ``min``/``max`` the model description declares for ``variable``
     (FMI 2.0 section 2.2.7: the bounds are inclusive), so that a bad value is a usage error (exit 2)
-    before the FMU is instantiated, not a failure of the model at initialisation."""
+    before the FMU is instantiated, not a failure of the model at initialisation. ``argument``: the
+    caller's argument the value came from and ``key`` its item (an :class:`~dynotools.errors.ArgumentError`
+    then; else an InputError naming ``where``)."""
+    def refuse(message):
+        return InputError(f"{where}: {message}") if argument is None else ArgumentError(argument, message, key)
+
     if not math.isfinite(value):
-        raise InputError(f"{where}: {value!r} is not a finite number")
+        raise refuse(f"{value!r} is not a finite number")
     unit = f" {variable.unit}" if getattr(variable, "unit", None) else ""
     if variable.min is not None and value < float(variable.min):
         bound = f"minimum {float(variable.min):g}{unit}"
@@ -266,8 +273,8 @@ def _check_declared_range(variable, value: float, where: str, fmu_path) -> None:
         bound = f"maximum {float(variable.max):g}{unit}"
     else:
         return
-    raise InputError(f"{where}: {value:g}{unit} is outside the range of {variable.name} that "
-                     f"{fmu_path} declares ({bound})")
+    raise refuse(f"{value:g}{unit} is outside the range of {variable.name} that "
+                 f"{fmu_path} declares ({bound})")
 
 
 class FmuModel:
@@ -311,6 +318,7 @@ class FmuModel:
         self.fmi_functions = FMI_FUNCTIONS[self.fmi_version]
         self.roles = _resolve_roles(self.info, variable_map)
         self.parameters = self._check_parameters(parameters or {}, defaults or {})
+        self._given_parameters = frozenset(parameters or ())
         self.instance_name = instance_name
         self.time_s = 0.0
         self.messages: list[str] = []
@@ -358,10 +366,10 @@ class FmuModel:
         for name, value in parameters.items():
             if name not in settable:
                 params = self.info.names("parameter")
-                raise InputError(f"--param {name}: {self.path} has no Real parameter of that name "
+                raise ArgumentError("parameters", key=name, detail=f"{self.path} has no Real parameter of that name "
                                  f"(parameters: {', '.join(params) if params else '(none)'})")
             value = float(value)
-            _check_declared_range(settable[name], value, f"--param {name}", self.path)
+            _check_declared_range(settable[name], value, None, self.path, argument="parameters", key=name)
             values[name] = value
         return {name: (settable[name].valueReference, value) for name, value in values.items()}
 
@@ -423,6 +431,14 @@ class FmuModel:
         detail = self.messages[-1] if self.messages else "no message from the FMU"
         return f"{self.path}: {what} failed at t = {self.time_s:.3f} s: {detail}"
 
+    def _refuse_given_parameter(self) -> None:
+        """An initialisation the model refused because of a parameter the caller gave (inside the declared
+        range, e.g. a minimum the model excludes: mass_kg = 0) is bad input, not a failed FMU."""
+        detail = self.messages[-1] if self.messages else ""
+        named = [name for name in self._given_parameters if re.search(rf"\b{re.escape(name)}\b", detail)]
+        if named:
+            raise ArgumentError("parameters", f"{self.path} refuses it: {detail}", key=named[0]) from None
+
     def _initialize(self) -> None:
         fmu, names = self._fmu, self.fmi_functions
         self.time_s = 0.0
@@ -432,11 +448,15 @@ class FmuModel:
             vrs = [vr for vr, _ in self.parameters.values()]
             values = [value for _, value in self.parameters.values()]
             self._call(f"{names['set_real']} (parameters)", self._set_real, vrs, values)
-        if self.fmi_version == "2.0":
-            self._call(names["enter_init"], fmu.enterInitializationMode)
-        else:
-            self._call(names["enter_init"], fmu.enterInitializationMode, None, 0.0)
-        self._call(names["exit_init"], fmu.exitInitializationMode)
+        try:
+            if self.fmi_version == "2.0":
+                self._call(names["enter_init"], fmu.enterInitializationMode)
+            else:
+                self._call(names["enter_init"], fmu.enterInitializationMode, None, 0.0)
+            self._call(names["exit_init"], fmu.exitInitializationMode)
+        except FmuError:
+            self._refuse_given_parameter()
+            raise
         self._initialized = True
         self._failed = False
 
