@@ -92,15 +92,15 @@ def _one_run(fmu_path, params, start_mps, stop_mps, step_s, grade, vehicle_name)
             t_mid = (i + 0.5) * step_s
             on_ramp = t_mid < ramp_s
             v_ref = min(i * step_s * RAMP_MPS2, start_mps)
-            out = model.step(step_s, {"v_ref": v_ref, "a_ref": RAMP_MPS2 if on_ramp else 0.0,
-                                      "driver_enable": True, **slope})
+            a_ref = RAMP_MPS2 if on_ramp else 0.0   # also the driver's feed-forward: the ramp is known
+            out = model.step(step_s, {"v_ref": v_ref, "a_ref": a_ref, "a_ff": a_ref, "driver_enable": True, **slope})
         for _ in range(int(round(HOLD_S / step_s))):
-            out = model.step(step_s, {"v_ref": start_mps, "a_ref": 0.0, "driver_enable": True, **slope})
+            out = model.step(step_s, {"v_ref": start_mps, "a_ref": 0.0, "a_ff": 0.0, "driver_enable": True, **slope})
         if out["v"] < start_mps - 1.0 / KMH_PER_MPS:
             raise InputError(f"vehicle {vehicle_name} reaches only {out['v'] * KMH_PER_MPS:.1f} km/h, not the "
                              f"coastdown start speed {start_mps * KMH_PER_MPS:.1f} km/h (lower the start speed)")
         times, speeds = [0.0], [out["v"]]
-        coast = {"v_ref": 0.0, "a_ref": 0.0, "driver_enable": False, **slope}
+        coast = {"v_ref": 0.0, "a_ref": 0.0, "a_ff": 0.0, "driver_enable": False, **slope}
         n_max = int(round(MAX_COAST_S / step_s))
         for i in range(1, n_max + 1):
             out = model.step(step_s, coast)
