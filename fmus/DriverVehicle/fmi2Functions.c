@@ -1,13 +1,16 @@
 /* FMI 2.0 Co-Simulation interface of the DriverVehicle model (model.c).
  *
- * Exports every FMI 2.0 common and Co-Simulation function. Model Exchange is not provided.
- * Build: gcc -shared -fPIC -fvisibility=default -I<FMI 2.0 headers> model.c fmi2Functions.c -lm
+ * Exports every FMI 2.0 common and Co-Simulation function. Model Exchange is not provided. What the
+ * FMI 3.0 interface does as well (initialization, the variable checks, the FMU state) is in cosimulation.c.
+ * Build: gcc -shared -fPIC -fvisibility=default -I<FMI 2.0 headers> model.c physics.c cosimulation.c
+ *        fmi2Functions.c -lm
  */
 
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "cosimulation.h"
 #include "fmi2Functions.h"
 #include "model.h"
 
@@ -30,23 +33,13 @@ typedef struct {
     ModelData data;
 } Instance;
 
-typedef struct {
-    unsigned int magic;
-    ModelData data;
-} State;
-
 /* Pass `text` as the logger's message with no variadic arguments (importers written in other
  * languages often cannot read those); a '%' in it is doubled so that a printf-style logger prints it. */
 static void send_log(const fmi2CallbackFunctions *callbacks, fmi2String instance_name, fmi2Status status,
                      const char *category, const char *text) {
     char escaped[512];
-    size_t i, j = 0;
     if (!callbacks || !callbacks->logger) return;
-    for (i = 0; text[i] != '\0' && j + 2 < sizeof(escaped); i++) {
-        if (text[i] == '%') escaped[j++] = '%';
-        escaped[j++] = text[i];
-    }
-    escaped[j] = '\0';
+    cosim_log_text(text, escaped, sizeof(escaped));
     callbacks->logger(callbacks->componentEnvironment, instance_name, status, category, escaped);
 }
 
@@ -59,6 +52,14 @@ static void log_message(Instance *inst, fmi2Status status, const char *category,
 static fmi2Status error(Instance *inst, const char *text) {
     log_message(inst, fmi2Error, "logStatusError", text);
     return fmi2Error;
+}
+
+/* fmi2OK, or fmi2Error with "<function>: <problem>" logged (the results of cosimulation.c). */
+static fmi2Status result(Instance *inst, const char *function, const char *problem) {
+    char text[200];
+    if (!problem) return fmi2OK;
+    snprintf(text, sizeof(text), "%s: %s", function, problem);
+    return error(inst, text);
 }
 
 static fmi2Status not_supported(fmi2Component c, const char *function) {
@@ -102,12 +103,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     inst = (Instance *)calloc(1, sizeof(Instance));
     if (!inst) return NULL;
-    inst->instance_name = (char *)malloc(strlen(instanceName) + 1);
+    inst->instance_name = cosim_copy_name(instanceName);
     if (!inst->instance_name) {
         free(inst);
         return NULL;
     }
-    strcpy(inst->instance_name, instanceName);
     inst->callbacks = *functions;
     inst->logging_on = loggingOn;
     inst->mode = MODE_INSTANTIATED;
@@ -146,16 +146,12 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Instance *inst = (Instance *)c;
     char message[200];
-    double start;
     if (!inst) return fmi2Error;
     if (inst->mode != MODE_INITIALIZATION) return error(inst, "fmi2ExitInitializationMode: wrong state");
-    if (model_check_parameters(&inst->data, message, sizeof(message))) {
+    if (cosim_initialize(&inst->data, message, sizeof(message))) {
         inst->mode = MODE_ERROR;
         return error(inst, message);
     }
-    start = inst->data.time_s;
-    model_initialize(&inst->data);
-    inst->data.time_s = start;
     inst->mode = MODE_STEP_COMPLETE;
     return fmi2OK;
 }
@@ -177,9 +173,6 @@ fmi2Status fmi2Reset(fmi2Component c) {
 
 /* ------------------------------------------------------------------------------ get and set */
 
-/* driver_enable is a Boolean in modelDescription.xml; model.c keeps it as a double (1 or 0). */
-static int is_boolean(fmi2ValueReference vr) { return vr == VR_DRIVER_ENABLE; }
-
 static fmi2Status wrong_type(Instance *inst, const char *function, fmi2ValueReference vr, const char *type) {
     char text[160];
     snprintf(text, sizeof(text), "%s: value reference %u (%s) is not a %s variable", function, vr,
@@ -193,7 +186,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     if (!inst) return fmi2Error;
     for (i = 0; i < nvr; i++) {
         double *p = model_variable(&inst->data, vr[i], NULL);
-        if (is_boolean(vr[i])) return wrong_type(inst, "fmi2GetReal", vr[i], "Real");
+        if (cosim_is_boolean(vr[i])) return wrong_type(inst, "fmi2GetReal", vr[i], "Real");
         if (!p) {
             char text[96];
             snprintf(text, sizeof(text), "fmi2GetReal: unknown value reference %u", vr[i]);
@@ -207,22 +200,16 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
     Instance *inst = (Instance *)c;
     size_t i;
+    int parameters_fixed;
     if (!inst) return fmi2Error;
+    parameters_fixed = inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INITIALIZATION;
     for (i = 0; i < nvr; i++) {
-        VariableKind kind;
-        double *p = model_variable(&inst->data, vr[i], &kind);
-        char text[160];
-        if (is_boolean(vr[i])) return wrong_type(inst, "fmi2SetReal", vr[i], "Real");
-        if (!p || kind == KIND_OUTPUT) {
-            snprintf(text, sizeof(text), "fmi2SetReal: value reference %u (%s) cannot be set", vr[i],
-                     model_variable_name(vr[i]));
-            return error(inst, text);
-        }
-        if (kind == KIND_PARAMETER && inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INITIALIZATION) {
-            snprintf(text, sizeof(text), "fmi2SetReal: parameter %s is fixed after initialization",
-                     model_variable_name(vr[i]));
-            return error(inst, text);
-        }
+        char problem[160];
+        double *p;
+        if (cosim_is_boolean(vr[i])) return wrong_type(inst, "fmi2SetReal", vr[i], "Real");
+        p = cosim_settable_real(&inst->data, vr[i], model_variable_name(vr[i]), parameters_fixed, problem,
+                                sizeof(problem));
+        if (!p) return result(inst, "fmi2SetReal", problem);
         *p = value[i];
     }
     return fmi2OK;
@@ -247,7 +234,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     size_t i;
     if (!inst) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        if (!is_boolean(vr[i])) return wrong_type(inst, "fmi2GetBoolean", vr[i], "Boolean");
+        if (!cosim_is_boolean(vr[i])) return wrong_type(inst, "fmi2GetBoolean", vr[i], "Boolean");
         value[i] = *model_variable(&inst->data, vr[i], NULL) >= 0.5 ? fmi2True : fmi2False;
     }
     return fmi2OK;
@@ -272,7 +259,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     size_t i;
     if (!inst) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        if (!is_boolean(vr[i])) return wrong_type(inst, "fmi2SetBoolean", vr[i], "Boolean");
+        if (!cosim_is_boolean(vr[i])) return wrong_type(inst, "fmi2SetBoolean", vr[i], "Boolean");
         *model_variable(&inst->data, vr[i], NULL) = value[i] ? 1.0 : 0.0;
     }
     return fmi2OK;
@@ -288,69 +275,42 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     Instance *inst = (Instance *)c;
-    State *state;
     if (!inst || !FMUstate) return fmi2Error;
-    state = (State *)*FMUstate;
-    if (!state) {
-        state = (State *)calloc(1, sizeof(State));
-        if (!state) return error(inst, "fmi2GetFMUstate: out of memory");
-    }
-    state->magic = STATE_MAGIC;
-    state->data = inst->data;
-    *FMUstate = state;
-    return fmi2OK;
+    return result(inst, "fmi2GetFMUstate", cosim_state_get(FMUstate, STATE_MAGIC, &inst->data));
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     Instance *inst = (Instance *)c;
-    State *state = (State *)FMUstate;
     if (!inst) return fmi2Error;
-    if (!state || state->magic != STATE_MAGIC) return error(inst, "fmi2SetFMUstate: not a DriverVehicle state");
-    inst->data = state->data;
-    return fmi2OK;
+    return result(inst, "fmi2SetFMUstate", cosim_state_set(FMUstate, STATE_MAGIC, &inst->data));
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     if (!c || !FMUstate) return fmi2Error;
-    free(*FMUstate);
-    *FMUstate = NULL;
+    cosim_state_free(FMUstate);
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     (void)FMUstate;
     if (!c || !size) return fmi2Error;
-    *size = sizeof(State);
+    *size = cosim_state_size();
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
                                  size_t size) {
     Instance *inst = (Instance *)c;
-    State *state = (State *)FMUstate;
     if (!inst) return fmi2Error;
-    if (!state || state->magic != STATE_MAGIC) return error(inst, "fmi2SerializeFMUstate: not a DriverVehicle state");
-    if (size < sizeof(State)) return error(inst, "fmi2SerializeFMUstate: buffer too small");
-    memcpy(serializedState, state, sizeof(State));
-    return fmi2OK;
+    return result(inst, "fmi2SerializeFMUstate", cosim_state_serialize(FMUstate, STATE_MAGIC, serializedState, size));
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance *inst = (Instance *)c;
-    State *state;
     if (!inst || !FMUstate) return fmi2Error;
-    if (size != sizeof(State)) return error(inst, "fmi2DeSerializeFMUstate: wrong size");
-    state = (State *)calloc(1, sizeof(State));
-    if (!state) return error(inst, "fmi2DeSerializeFMUstate: out of memory");
-    memcpy(state, serializedState, sizeof(State));
-    if (state->magic != STATE_MAGIC) {
-        free(state);
-        return error(inst, "fmi2DeSerializeFMUstate: not a DriverVehicle state");
-    }
-    if (*FMUstate) free(*FMUstate);
-    *FMUstate = state;
-    return fmi2OK;
+    return result(inst, "fmi2DeSerializeFMUstate",
+                  cosim_state_deserialize(serializedState, size, STATE_MAGIC, FMUstate));
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],

@@ -3,14 +3,17 @@
  * The same model functions as the FMI 2.0 interface, behind the FMI 3.0 API: Float64 for the Real
  * variables, Boolean for driver_enable, the independent variable `time` at value reference 0.
  * Exports every function that fmi3Functions.h declares; Model Exchange, Scheduled Execution, event
- * mode, clocks and the types the model has no variables of return fmi3Error with a log line.
- * Build: gcc -shared -fPIC -fvisibility=default -I<FMI 3.0 headers> model.c physics.c fmi3Functions.c -lm
+ * mode, clocks and the types the model has no variables of return fmi3Error with a log line. What the
+ * FMI 2.0 interface does as well (initialization, the variable checks, the FMU state) is in cosimulation.c.
+ * Build: gcc -shared -fPIC -fvisibility=default -I<FMI 3.0 headers> model.c physics.c cosimulation.c
+ *        fmi3Functions.c -lm
  */
 
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "cosimulation.h"
 #include "fmi3Functions.h"
 #include "model.h"
 
@@ -35,22 +38,12 @@ typedef struct {
     ModelData data;
 } Instance;
 
-typedef struct {
-    unsigned int magic;
-    ModelData data;
-} State;
-
 /* Pass `text` with no format arguments; '%' is doubled for loggers that treat it as a format. */
 static void send_log(fmi3LogMessageCallback log_message, fmi3InstanceEnvironment environment, fmi3Status status,
                      const char *category, const char *text) {
     char escaped[512];
-    size_t i, j = 0;
     if (!log_message) return;
-    for (i = 0; text[i] != '\0' && j + 2 < sizeof(escaped); i++) {
-        if (text[i] == '%') escaped[j++] = '%';
-        escaped[j++] = text[i];
-    }
-    escaped[j] = '\0';
+    cosim_log_text(text, escaped, sizeof(escaped));
     log_message(environment, status, category, escaped);
 }
 
@@ -59,13 +52,19 @@ static fmi3Status error(Instance *inst, const char *text) {
     return fmi3Error;
 }
 
+/* fmi3OK, or fmi3Error with "<function>: <problem>" logged (the results of cosimulation.c). */
+static fmi3Status result(Instance *inst, const char *function, const char *problem) {
+    char text[200];
+    if (!problem) return fmi3OK;
+    snprintf(text, sizeof(text), "%s: %s", function, problem);
+    return error(inst, text);
+}
+
 static fmi3Status not_supported(fmi3Instance instance, const char *function) {
     char text[200];
     snprintf(text, sizeof(text), "%s is not supported by DriverVehicle", function);
     return error((Instance *)instance, text);
 }
-
-static int is_boolean(fmi3ValueReference vr) { return vr == VR_DRIVER_ENABLE; }
 
 static fmi3Status wrong_type(Instance *inst, const char *function, fmi3ValueReference vr, const char *type) {
     char text[160];
@@ -137,12 +136,11 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     }
     inst = (Instance *)calloc(1, sizeof(Instance));
     if (!inst) return NULL;
-    inst->instance_name = (char *)malloc(strlen(instanceName) + 1);
+    inst->instance_name = cosim_copy_name(instanceName);
     if (!inst->instance_name) {
         free(inst);
         return NULL;
     }
-    strcpy(inst->instance_name, instanceName);
     inst->environment = instanceEnvironment;
     inst->log_message = logMessage;
     inst->logging_on = loggingOn;
@@ -193,16 +191,12 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     Instance *inst = (Instance *)instance;
     char message[200];
-    double start;
     if (!inst) return fmi3Error;
     if (inst->mode != MODE_INITIALIZATION) return error(inst, "fmi3ExitInitializationMode: wrong state");
-    if (model_check_parameters(&inst->data, message, sizeof(message))) {
+    if (cosim_initialize(&inst->data, message, sizeof(message))) {
         inst->mode = MODE_ERROR;
         return error(inst, message);
     }
-    start = inst->data.time_s;
-    model_initialize(&inst->data);
-    inst->data.time_s = start;
     inst->mode = MODE_STEP;
     return fmi3OK;
 }
@@ -228,77 +222,63 @@ fmi3Status fmi3Reset(fmi3Instance instance) {
 
 /* ------------------------------------------------------------------------------- get and set */
 
-fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, fmi3Float64 values[], size_t nValues) {
-    Instance *inst = (Instance *)instance;
-    size_t i;
-    if (!inst) return fmi3Error;
-    if (nValues != nValueReferences) return wrong_size(inst, "fmi3GetFloat64", nValueReferences, nValues);
-    for (i = 0; i < nValueReferences; i++) {
-        const fmi3ValueReference vr = valueReferences[i];
-        double *p;
-        if (vr == VR_TIME) {
-            values[i] = inst->data.time_s;
-            continue;
-        }
-        p = is_boolean(vr) ? NULL : model_variable(&inst->data, vr, NULL);
-        if (!p) return wrong_type(inst, "fmi3GetFloat64", vr, "Float64");
-        values[i] = *p;
+/* One element of each typed access, by the function it is part of: fmi3OK or the error, logged. */
+
+static fmi3Status get_float64(Instance *inst, fmi3ValueReference vr, fmi3Float64 *value) {
+    const double *p;
+    if (vr == VR_TIME) {
+        *value = inst->data.time_s;
+        return fmi3OK;
     }
+    p = cosim_is_boolean(vr) ? NULL : model_variable(&inst->data, vr, NULL);
+    if (!p) return wrong_type(inst, "fmi3GetFloat64", vr, "Float64");
+    *value = *p;
     return fmi3OK;
 }
 
-fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, const fmi3Float64 values[], size_t nValues) {
-    Instance *inst = (Instance *)instance;
-    size_t i;
-    if (!inst) return fmi3Error;
-    if (nValues != nValueReferences) return wrong_size(inst, "fmi3SetFloat64", nValueReferences, nValues);
-    for (i = 0; i < nValueReferences; i++) {
-        const fmi3ValueReference vr = valueReferences[i];
-        VariableKind kind = KIND_UNKNOWN;
-        double *p = (vr == VR_TIME || is_boolean(vr)) ? NULL : model_variable(&inst->data, vr, &kind);
-        char text[160];
-        if (!p || kind == KIND_OUTPUT) {
-            snprintf(text, sizeof(text), "fmi3SetFloat64: value reference %u (%s) cannot be set", vr,
-                     vr == VR_TIME ? "time" : model_variable_name(vr));
-            return error(inst, text);
-        }
-        if (kind == KIND_PARAMETER && inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INITIALIZATION) {
-            snprintf(text, sizeof(text), "fmi3SetFloat64: parameter %s is fixed after initialization",
-                     model_variable_name(vr));
-            return error(inst, text);
-        }
-        *p = values[i];
-    }
+static fmi3Status set_float64(Instance *inst, fmi3ValueReference vr, fmi3Float64 value) {
+    const int parameters_fixed = inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INITIALIZATION;
+    char problem[160];
+    double *p = cosim_settable_real(&inst->data, vr, vr == VR_TIME ? "time" : model_variable_name(vr),
+                                    parameters_fixed, problem, sizeof(problem));
+    if (!p) return result(inst, "fmi3SetFloat64", problem);
+    *p = value;
     return fmi3OK;
 }
 
-fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, fmi3Boolean values[], size_t nValues) {
-    Instance *inst = (Instance *)instance;
-    size_t i;
-    if (!inst) return fmi3Error;
-    if (nValues != nValueReferences) return wrong_size(inst, "fmi3GetBoolean", nValueReferences, nValues);
-    for (i = 0; i < nValueReferences; i++) {
-        if (!is_boolean(valueReferences[i])) return wrong_type(inst, "fmi3GetBoolean", valueReferences[i], "Boolean");
-        values[i] = *model_variable(&inst->data, valueReferences[i], NULL) >= 0.5;
-    }
+static fmi3Status get_boolean(Instance *inst, fmi3ValueReference vr, fmi3Boolean *value) {
+    if (!cosim_is_boolean(vr)) return wrong_type(inst, "fmi3GetBoolean", vr, "Boolean");
+    *value = *model_variable(&inst->data, vr, NULL) >= 0.5;
     return fmi3OK;
 }
 
-fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, const fmi3Boolean values[], size_t nValues) {
-    Instance *inst = (Instance *)instance;
-    size_t i;
-    if (!inst) return fmi3Error;
-    if (nValues != nValueReferences) return wrong_size(inst, "fmi3SetBoolean", nValueReferences, nValues);
-    for (i = 0; i < nValueReferences; i++) {
-        if (!is_boolean(valueReferences[i])) return wrong_type(inst, "fmi3SetBoolean", valueReferences[i], "Boolean");
-        *model_variable(&inst->data, valueReferences[i], NULL) = values[i] ? 1.0 : 0.0;
-    }
+static fmi3Status set_boolean(Instance *inst, fmi3ValueReference vr, fmi3Boolean value) {
+    if (!cosim_is_boolean(vr)) return wrong_type(inst, "fmi3SetBoolean", vr, "Boolean");
+    *model_variable(&inst->data, vr, NULL) = value ? 1.0 : 0.0;
     return fmi3OK;
 }
+
+/* A typed getter or setter: check the instance and that there is one value a value reference (every
+ * variable is a scalar), then access one element after the other; the first error ends the call.
+ * CONST is empty for a getter; VALUE is what ELEMENT takes of values[i]. */
+#define TYPED_ACCESS(NAME, CONST, TYPE, ELEMENT, VALUE)                                                     \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],                \
+                          size_t nValueReferences, CONST TYPE values[], size_t nValues) {                   \
+        Instance *inst = (Instance *)instance;                                                              \
+        size_t i;                                                                                           \
+        if (!inst) return fmi3Error;                                                                        \
+        if (nValues != nValueReferences) return wrong_size(inst, "fmi3" #NAME, nValueReferences, nValues);  \
+        for (i = 0; i < nValueReferences; i++) {                                                            \
+            const fmi3Status status = ELEMENT(inst, valueReferences[i], VALUE);                             \
+            if (status != fmi3OK) return status;                                                            \
+        }                                                                                                   \
+        return fmi3OK;                                                                                      \
+    }
+
+TYPED_ACCESS(GetFloat64, , fmi3Float64, get_float64, &values[i])
+TYPED_ACCESS(SetFloat64, const, fmi3Float64, set_float64, values[i])
+TYPED_ACCESS(GetBoolean, , fmi3Boolean, get_boolean, &values[i])
+TYPED_ACCESS(SetBoolean, const, fmi3Boolean, set_boolean, values[i])
 
 static fmi3Status no_variables(fmi3Instance instance, size_t nvr, const char *function) {
     char text[120];
@@ -308,24 +288,16 @@ static fmi3Status no_variables(fmi3Instance instance, size_t nvr, const char *fu
     return error((Instance *)instance, text);
 }
 
-/* the getters and setters of the types DriverVehicle has no variables of */
-#define NO_VARIABLES_GET(NAME, TYPE)                                                                          \
-    fmi3Status fmi3Get##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],              \
-                             size_t nValueReferences, TYPE values[], size_t nValues) {                        \
-        (void)valueReferences;                                                                                \
-        (void)values;                                                                                         \
-        (void)nValues;                                                                                        \
-        return no_variables(instance, nValueReferences, "fmi3Get" #NAME);                                     \
+/* The getter or setter of a type DriverVehicle has no variables of (CONST as in TYPED_ACCESS). */
+#define NO_VARIABLES_ACCESS(NAME, CONST, TYPE)                                                              \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],                \
+                          size_t nValueReferences, CONST TYPE values[], size_t nValues) {                   \
+        (void)valueReferences;                                                                              \
+        (void)values;                                                                                       \
+        (void)nValues;                                                                                      \
+        return no_variables(instance, nValueReferences, "fmi3" #NAME);                                      \
     }
-#define NO_VARIABLES_SET(NAME, TYPE)                                                                          \
-    fmi3Status fmi3Set##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],              \
-                             size_t nValueReferences, const TYPE values[], size_t nValues) {                  \
-        (void)valueReferences;                                                                                \
-        (void)values;                                                                                         \
-        (void)nValues;                                                                                        \
-        return no_variables(instance, nValueReferences, "fmi3Set" #NAME);                                     \
-    }
-#define NO_VARIABLES(NAME, TYPE) NO_VARIABLES_GET(NAME, TYPE) NO_VARIABLES_SET(NAME, TYPE)
+#define NO_VARIABLES(NAME, TYPE) NO_VARIABLES_ACCESS(Get##NAME, , TYPE) NO_VARIABLES_ACCESS(Set##NAME, const, TYPE)
 
 NO_VARIABLES(Float32, fmi3Float32)
 NO_VARIABLES(Int8, fmi3Int8)
@@ -394,69 +366,42 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     Instance *inst = (Instance *)instance;
-    State *state;
     if (!inst || !FMUState) return fmi3Error;
-    state = (State *)*FMUState;
-    if (!state) {
-        state = (State *)calloc(1, sizeof(State));
-        if (!state) return error(inst, "fmi3GetFMUState: out of memory");
-    }
-    state->magic = STATE_MAGIC;
-    state->data = inst->data;
-    *FMUState = state;
-    return fmi3OK;
+    return result(inst, "fmi3GetFMUState", cosim_state_get(FMUState, STATE_MAGIC, &inst->data));
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
     Instance *inst = (Instance *)instance;
-    State *state = (State *)FMUState;
     if (!inst) return fmi3Error;
-    if (!state || state->magic != STATE_MAGIC) return error(inst, "fmi3SetFMUState: not a DriverVehicle state");
-    inst->data = state->data;
-    return fmi3OK;
+    return result(inst, "fmi3SetFMUState", cosim_state_set(FMUState, STATE_MAGIC, &inst->data));
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     if (!instance || !FMUState) return fmi3Error;
-    free(*FMUState);
-    *FMUState = NULL;
+    cosim_state_free(FMUState);
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
     (void)FMUState;
     if (!instance || !size) return fmi3Error;
-    *size = sizeof(State);
+    *size = cosim_state_size();
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
                                  size_t size) {
     Instance *inst = (Instance *)instance;
-    State *state = (State *)FMUState;
     if (!inst) return fmi3Error;
-    if (!state || state->magic != STATE_MAGIC) return error(inst, "fmi3SerializeFMUState: not a DriverVehicle state");
-    if (size < sizeof(State)) return error(inst, "fmi3SerializeFMUState: buffer too small");
-    memcpy(serializedState, state, sizeof(State));
-    return fmi3OK;
+    return result(inst, "fmi3SerializeFMUState", cosim_state_serialize(FMUState, STATE_MAGIC, serializedState, size));
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState) {
     Instance *inst = (Instance *)instance;
-    State *state;
     if (!inst || !FMUState) return fmi3Error;
-    if (size != sizeof(State)) return error(inst, "fmi3DeserializeFMUState: wrong size");
-    state = (State *)calloc(1, sizeof(State));
-    if (!state) return error(inst, "fmi3DeserializeFMUState: out of memory");
-    memcpy(state, serializedState, sizeof(State));
-    if (state->magic != STATE_MAGIC) {
-        free(state);
-        return error(inst, "fmi3DeserializeFMUState: not a DriverVehicle state");
-    }
-    if (*FMUState) free(*FMUState);
-    *FMUState = state;
-    return fmi3OK;
+    return result(inst, "fmi3DeserializeFMUState",
+                  cosim_state_deserialize(serializedState, size, STATE_MAGIC, FMUState));
 }
 
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,

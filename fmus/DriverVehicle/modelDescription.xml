@@ -28,6 +28,7 @@
     <SourceFiles>
       <File name="model.c"/>
       <File name="physics.c"/>
+      <File name="cosimulation.c"/>
       <File name="fmi2Functions.c"/>
     </SourceFiles>
   </CoSimulation>
