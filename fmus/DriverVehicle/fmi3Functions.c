@@ -66,6 +66,49 @@ static fmi3Status not_supported(fmi3Instance instance, const char *function) {
     return error((Instance *)instance, text);
 }
 
+/* The functions DriverVehicle does not provide, by their parameters: each logs "<function> (<why>) is
+ * not supported by DriverVehicle" and returns fmi3Error. CONST is `const` for a setter's arrays. */
+#define NOT_SUPPORTED(NAME, WHY)                                                                            \
+    fmi3Status fmi3##NAME(fmi3Instance instance) { return not_supported(instance, "fmi3" #NAME " (" WHY ")"); }
+#define NO_DERIVATIVES(NAME)                                                                                \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,     \
+                          const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],      \
+                          size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {                   \
+        (void)unknowns;                                                                                     \
+        (void)nUnknowns;                                                                                    \
+        (void)knowns;                                                                                       \
+        (void)nKnowns;                                                                                      \
+        (void)seed;                                                                                         \
+        (void)nSeed;                                                                                        \
+        (void)sensitivity;                                                                                  \
+        (void)nSensitivity;                                                                                 \
+        return not_supported(instance, "fmi3" #NAME);                                                       \
+    }
+#define NO_CLOCK_DECIMAL(NAME, CONST)                                                                       \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],                \
+                          size_t nValueReferences, CONST fmi3Float64 values[]) {                            \
+        (void)valueReferences;                                                                              \
+        (void)nValueReferences;                                                                             \
+        (void)values;                                                                                       \
+        return not_supported(instance, "fmi3" #NAME " (no clocks)");                                        \
+    }
+#define NO_CLOCK_FRACTION(NAME, CONST)                                                                      \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],                \
+                          size_t nValueReferences, CONST fmi3UInt64 counters[],                             \
+                          CONST fmi3UInt64 resolutions[]) {                                                 \
+        (void)valueReferences;                                                                              \
+        (void)nValueReferences;                                                                             \
+        (void)counters;                                                                                     \
+        (void)resolutions;                                                                                  \
+        return not_supported(instance, "fmi3" #NAME " (no clocks)");                                        \
+    }
+#define NO_MODEL_EXCHANGE(NAME, CONST)                                                                      \
+    fmi3Status fmi3##NAME(fmi3Instance instance, CONST fmi3Float64 values[], size_t nValues) {              \
+        (void)values;                                                                                       \
+        (void)nValues;                                                                                      \
+        return not_supported(instance, "fmi3" #NAME " (Co-Simulation only)");                               \
+    }
+
 static fmi3Status wrong_type(Instance *inst, const char *function, fmi3ValueReference vr, const char *type) {
     char text[160];
     snprintf(text, sizeof(text), "%s: value reference %u (%s) is not a %s variable", function, vr,
@@ -201,9 +244,7 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     return fmi3OK;
 }
 
-fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    return not_supported(instance, "fmi3EnterEventMode (hasEventMode is false)");
-}
+NOT_SUPPORTED(EnterEventMode, "hasEventMode is false")
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
     Instance *inst = (Instance *)instance;
@@ -310,37 +351,29 @@ NO_VARIABLES(Int64, fmi3Int64)
 NO_VARIABLES(UInt64, fmi3UInt64)
 NO_VARIABLES(String, fmi3String)
 
-fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         size_t valueSizes[], fmi3Binary values[], size_t nValues) {
-    (void)valueReferences;
-    (void)valueSizes;
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, nValueReferences, "fmi3GetBinary");
-}
+/* Binary values come with their sizes, clock values without nValues. */
+#define NO_BINARY_ACCESS(NAME, CONST)                                                                       \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],                \
+                          size_t nValueReferences, CONST size_t valueSizes[], CONST fmi3Binary values[],    \
+                          size_t nValues) {                                                                 \
+        (void)valueReferences;                                                                              \
+        (void)valueSizes;                                                                                   \
+        (void)values;                                                                                       \
+        (void)nValues;                                                                                      \
+        return no_variables(instance, nValueReferences, "fmi3" #NAME);                                      \
+    }
+#define NO_CLOCK_ACCESS(NAME, CONST)                                                                        \
+    fmi3Status fmi3##NAME(fmi3Instance instance, const fmi3ValueReference valueReferences[],                \
+                          size_t nValueReferences, CONST fmi3Clock values[]) {                              \
+        (void)valueReferences;                                                                              \
+        (void)values;                                                                                       \
+        return no_variables(instance, nValueReferences, "fmi3" #NAME);                                      \
+    }
 
-fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         const size_t valueSizes[], const fmi3Binary values[], size_t nValues) {
-    (void)valueReferences;
-    (void)valueSizes;
-    (void)values;
-    (void)nValues;
-    return no_variables(instance, nValueReferences, "fmi3SetBinary");
-}
-
-fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        fmi3Clock values[]) {
-    (void)valueReferences;
-    (void)values;
-    return no_variables(instance, nValueReferences, "fmi3GetClock");
-}
-
-fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        const fmi3Clock values[]) {
-    (void)valueReferences;
-    (void)values;
-    return no_variables(instance, nValueReferences, "fmi3SetClock");
-}
+NO_BINARY_ACCESS(GetBinary, )
+NO_BINARY_ACCESS(SetBinary, const)
+NO_CLOCK_ACCESS(GetClock, )
+NO_CLOCK_ACCESS(SetClock, const)
 
 fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance, fmi3ValueReference valueReference,
                                                size_t *nDependencies) {
@@ -404,43 +437,14 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte seriali
                   cosim_state_deserialize(serializedState, size, STATE_MAGIC, FMUState));
 }
 
-fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
-                                        const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
-                                        size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns;
-    (void)nUnknowns;
-    (void)knowns;
-    (void)nKnowns;
-    (void)seed;
-    (void)nSeed;
-    (void)sensitivity;
-    (void)nSensitivity;
-    return not_supported(instance, "fmi3GetDirectionalDerivative");
-}
-
-fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
-                                    const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
-                                    size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns;
-    (void)nUnknowns;
-    (void)knowns;
-    (void)nKnowns;
-    (void)seed;
-    (void)nSeed;
-    (void)sensitivity;
-    (void)nSensitivity;
-    return not_supported(instance, "fmi3GetAdjointDerivative");
-}
+NO_DERIVATIVES(GetDirectionalDerivative)
+NO_DERIVATIVES(GetAdjointDerivative)
 
 /* --------------------------------------------------------- configuration, clocks, discrete states */
 
-fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {
-    return not_supported(instance, "fmi3EnterConfigurationMode (no structural parameters)");
-}
+NOT_SUPPORTED(EnterConfigurationMode, "no structural parameters")
 
-fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
-    return not_supported(instance, "fmi3ExitConfigurationMode (no structural parameters)");
-}
+NOT_SUPPORTED(ExitConfigurationMode, "no structural parameters")
 
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                   size_t nValueReferences, fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]) {
@@ -462,61 +466,14 @@ fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReferen
     return not_supported(instance, "fmi3GetIntervalFraction (no clocks)");
 }
 
-fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                               size_t nValueReferences, fmi3Float64 shifts[]) {
-    (void)valueReferences;
-    (void)nValueReferences;
-    (void)shifts;
-    return not_supported(instance, "fmi3GetShiftDecimal (no clocks)");
-}
+NO_CLOCK_DECIMAL(GetShiftDecimal, )
+NO_CLOCK_FRACTION(GetShiftFraction, )
+NO_CLOCK_DECIMAL(SetIntervalDecimal, const)
+NO_CLOCK_FRACTION(SetIntervalFraction, const)
+NO_CLOCK_DECIMAL(SetShiftDecimal, const)
+NO_CLOCK_FRACTION(SetShiftFraction, const)
 
-fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                                size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[]) {
-    (void)valueReferences;
-    (void)nValueReferences;
-    (void)counters;
-    (void)resolutions;
-    return not_supported(instance, "fmi3GetShiftFraction (no clocks)");
-}
-
-fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                                  size_t nValueReferences, const fmi3Float64 intervals[]) {
-    (void)valueReferences;
-    (void)nValueReferences;
-    (void)intervals;
-    return not_supported(instance, "fmi3SetIntervalDecimal (no clocks)");
-}
-
-fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                                   size_t nValueReferences, const fmi3UInt64 counters[],
-                                   const fmi3UInt64 resolutions[]) {
-    (void)valueReferences;
-    (void)nValueReferences;
-    (void)counters;
-    (void)resolutions;
-    return not_supported(instance, "fmi3SetIntervalFraction (no clocks)");
-}
-
-fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                               size_t nValueReferences, const fmi3Float64 shifts[]) {
-    (void)valueReferences;
-    (void)nValueReferences;
-    (void)shifts;
-    return not_supported(instance, "fmi3SetShiftDecimal (no clocks)");
-}
-
-fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                                size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
-    (void)valueReferences;
-    (void)nValueReferences;
-    (void)counters;
-    (void)resolutions;
-    return not_supported(instance, "fmi3SetShiftFraction (no clocks)");
-}
-
-fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
-    return not_supported(instance, "fmi3EvaluateDiscreteStates (no event mode)");
-}
+NOT_SUPPORTED(EvaluateDiscreteStates, "no event mode")
 
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
                                     fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
@@ -533,9 +490,7 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
 
 /* ----------------------------------------------------------------------------- Model Exchange */
 
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    return not_supported(instance, "fmi3EnterContinuousTimeMode (Co-Simulation only)");
-}
+NOT_SUPPORTED(EnterContinuousTimeMode, "Co-Simulation only")
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
@@ -550,38 +505,11 @@ fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
     return not_supported(instance, "fmi3SetTime (Co-Simulation only)");
 }
 
-fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
-                                   size_t nContinuousStates) {
-    (void)continuousStates;
-    (void)nContinuousStates;
-    return not_supported(instance, "fmi3SetContinuousStates (Co-Simulation only)");
-}
-
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
-                                             size_t nContinuousStates) {
-    (void)derivatives;
-    (void)nContinuousStates;
-    return not_supported(instance, "fmi3GetContinuousStateDerivatives (Co-Simulation only)");
-}
-
-fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators) {
-    (void)eventIndicators;
-    (void)nEventIndicators;
-    return not_supported(instance, "fmi3GetEventIndicators (Co-Simulation only)");
-}
-
-fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates) {
-    (void)continuousStates;
-    (void)nContinuousStates;
-    return not_supported(instance, "fmi3GetContinuousStates (Co-Simulation only)");
-}
-
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
-                                             size_t nContinuousStates) {
-    (void)nominals;
-    (void)nContinuousStates;
-    return not_supported(instance, "fmi3GetNominalsOfContinuousStates (Co-Simulation only)");
-}
+NO_MODEL_EXCHANGE(SetContinuousStates, const)
+NO_MODEL_EXCHANGE(GetContinuousStateDerivatives, )
+NO_MODEL_EXCHANGE(GetEventIndicators, )
+NO_MODEL_EXCHANGE(GetContinuousStates, )
+NO_MODEL_EXCHANGE(GetNominalsOfContinuousStates, )
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
     if (!instance || !nEventIndicators) return fmi3Error;
@@ -597,9 +525,7 @@ fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nConti
 
 /* ------------------------------------------------------------------------------ Co-Simulation */
 
-fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
-    return not_supported(instance, "fmi3EnterStepMode (no event mode: the FMU is in step mode after initialization)");
-}
+NOT_SUPPORTED(EnterStepMode, "no event mode: the FMU is in step mode after initialization")
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                                     size_t nValueReferences, const fmi3Int32 orders[], fmi3Float64 values[],
