@@ -37,7 +37,8 @@ def test_fmu_layout(fmu_path):
         names = set(archive.namelist())
     assert "modelDescription.xml" in names
     assert f"binaries/{fmpy.platform}/DriverVehicle{fmpy.sharedLibraryExtension}" in names
-    assert {"sources/model.c", "sources/model.h", "sources/fmi2Functions.c"} <= names
+    assert {"sources/model.c", "sources/model.h", "sources/cosimulation.c", "sources/cosimulation.h",
+            "sources/fmi2Functions.c"} <= names
 
 
 def test_validate_fmu_finds_no_problems(fmu_path):
@@ -75,27 +76,6 @@ def test_model_description_matches_the_binary(fmu_path):
     starts = {v.name: float(v.start) for v in md.modelVariables if v.start is not None and v.type == "Real"}
     assert starts["f0_n"] == pytest.approx(1600 * 9.81 * 0.013)
     assert starts["f2_n_per_mps2"] == pytest.approx(0.5 * 1.29 * 0.4 * 2.15)
-
-
-def test_fmu_state_get_set_and_serialize(fmu_path):
-    from dynotools.fmu.runtime import FmuModel
-
-    with FmuModel(fmu_path) as model:
-        for _ in range(100):
-            model.step(0.01, {"v_ref": 5.0, "a_ref": 0.0})
-        fmu = model._fmu
-        state = fmu.getFMUstate()
-        blob = fmu.serializeFMUstate(state)
-        first = [model.step(0.01, {"v_ref": 8.0, "a_ref": 1.0})["v"] for _ in range(50)]
-        fmu.setFMUstate(state)
-        again = [model.step(0.01, {"v_ref": 8.0, "a_ref": 1.0})["v"] for _ in range(50)]
-        restored = fmu.deSerializeFMUstate(blob)
-        fmu.setFMUstate(restored)
-        third = [model.step(0.01, {"v_ref": 8.0, "a_ref": 1.0})["v"] for _ in range(50)]
-        fmu.freeFMUstate(state)
-        fmu.freeFMUstate(restored)
-    assert first == again == third
-    assert first[-1] > first[0]
 
 
 def test_source_hash_follows_the_sources(tmp_path):

@@ -5,6 +5,7 @@ and equal to the FMI 2.0 FMU on NEDC."""
 import ctypes
 import json
 import re
+import struct
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -13,6 +14,7 @@ import zipfile
 import fmpy
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from dynotools.cycle import load_cycle
@@ -40,11 +42,12 @@ def test_fmi3_layout_has_its_interface_and_build_description(fmus):
         md = ET.fromstring(archive.read("modelDescription.xml"))
         build_description = ET.fromstring(archive.read("sources/buildDescription.xml"))
     assert f"binaries/{fmpy.platform_tuple}/DriverVehicle{fmpy.sharedLibraryExtension}" in names
-    assert {"sources/model.c", "sources/physics.c", "sources/fmi3Functions.c"} <= names
+    assert {"sources/model.c", "sources/physics.c", "sources/cosimulation.c", "sources/cosimulation.h",
+            "sources/fmi3Functions.c"} <= names
     assert "sources/fmi2Functions.c" not in names
     assert md.get("fmiVersion") == "3.0" and md.find("CoSimulation") is not None
     assert {f.get("name") for f in build_description.iter("SourceFile")} == {"model.c", "physics.c",
-                                                                            "fmi3Functions.c"}
+                                                                            "cosimulation.c", "fmi3Functions.c"}
     with zipfile.ZipFile(fmus["2"]) as archive:
         names2 = set(archive.namelist())
     assert "sources/fmi3Functions.c" not in names2 and "sources/fmi2Functions.c" in names2
@@ -131,23 +134,52 @@ def test_fmi3_reads_back_its_start_values(fmus):
         assert fmu.getFloat64([0]) == [0.5]  # time
 
 
-def test_fmi3_state_get_set_and_serialize(fmus):
-    with FmuModel(fmus["3"]) as model:
+#: FMPy's methods for the FMU state: get, set, free, serialize, deserialize (FMI 3.0 spells them otherwise)
+STATE_METHODS = {"2": ("getFMUstate", "setFMUstate", "freeFMUstate", "serializeFMUstate", "deSerializeFMUstate"),
+                 "3": ("getFMUState", "setFMUState", "freeFMUState", "serializeFMUState", "deserializeFMUState")}
+#: the first four bytes of a serialized state: which interface made it (cosimulation.c)
+STATE_MAGIC = {"2": 0x44560001, "3": 0x44560003}
+
+
+def state_methods(model, version):
+    return [getattr(model._fmu, name) for name in STATE_METHODS[version]]
+
+
+@pytest.mark.parametrize("version", ["2", "3"])
+def test_fmu_state_get_set_and_serialize(fmus, version):
+    with FmuModel(fmus[version]) as model:
+        get, set_, free, serialize, deserialize = state_methods(model, version)
         for _ in range(100):
             model.step(0.01, {"v_ref": 5.0, "a_ref": 0.0})
-        fmu = model._fmu
-        state = fmu.getFMUState()
-        blob = fmu.serializeFMUState(state)
+        state = get()
+        blob = serialize(state)
         first = [model.step(0.01, {"v_ref": 8.0, "a_ref": 1.0})["v"] for _ in range(50)]
-        fmu.setFMUState(state)
+        set_(state)
         again = [model.step(0.01, {"v_ref": 8.0, "a_ref": 1.0})["v"] for _ in range(50)]
-        restored = fmu.deserializeFMUState(blob)
-        fmu.setFMUState(restored)
+        restored = deserialize(blob)
+        set_(restored)
         third = [model.step(0.01, {"v_ref": 8.0, "a_ref": 1.0})["v"] for _ in range(50)]
-        fmu.freeFMUState(state)
-        fmu.freeFMUState(restored)
+        free(state)
+        free(restored)
     assert first == again == third
     assert first[-1] > first[0]
+    assert struct.unpack_from("<I", blob)[0] == STATE_MAGIC[version]
+
+
+def test_a_state_of_one_fmi_version_is_refused_by_the_other(fmus):
+    """Each interface stamps its states with its own magic number: a state does not cross FMI versions."""
+    with FmuModel(fmus["2"]) as two, FmuModel(fmus["3"]) as three:
+        get2, _, free2, serialize2, deserialize2 = state_methods(two, "2")
+        get3, _, free3, serialize3, deserialize3 = state_methods(three, "3")
+        state2, state3 = get2(), get3()
+        blob2, blob3 = serialize2(state2), serialize3(state3)
+        free2(state2)
+        free3(state3)
+        assert len(blob2) == len(blob3)
+        with pytest.raises(FMICallException, match="fmi2DeSerializeFMUstate"):
+            deserialize2(blob3)
+        with pytest.raises(FMICallException, match="fmi3DeserializeFMUState"):
+            deserialize3(blob2)
 
 
 def test_fmi3_results_equal_fmi2_on_nedc(fmus):

@@ -1,15 +1,17 @@
 """Build the DriverVehicle FMU (FMI 2.0 or FMI 3.0 Co-Simulation) from its C sources with gcc.
 
 The sources are ``fmus/DriverVehicle/`` (:func:`dynotools.resources.fmu_source_dir`); the FMI
-headers are the ones FMPy ships (``fmpy/c-code``). One C model (model.c, physics.c) is compiled with
-``fmi2Functions.c`` for FMI 2.0 or with ``fmi3Functions.c`` for FMI 3.0. The variables are written
+headers are the ones FMPy ships (``fmpy/c-code``). One C model (model.c, physics.c) and what both FMI
+interfaces share (cosimulation.c: initialization, variable checks, FMU state) are compiled with
+``fmi2Functions.c`` for FMI 2.0 or with ``fmi3Functions.c`` for FMI 3.0: every ``*.c`` of the folder but
+the other version's interface file (:func:`interface_sources`). The variables are written
 once, in the FMI 2.0 ``modelDescription.xml``; the FMI 3.0 model description and the documentation
 page are rendered from it (:mod:`dynotools.fmu.description`). The ``.fmu`` holds::
 
     modelDescription.xml
     binaries/linux64/DriverVehicle.so            (FMI 3.0: binaries/x86_64-linux/)
-    sources/model.c  sources/model.h  sources/fmi2Functions.c ...   (FMI 3.0: fmi3Functions.c and
-                                                                     sources/buildDescription.xml)
+    sources/model.c  sources/cosimulation.c  sources/fmi2Functions.c ...   (every *.c and *.h built;
+                                          FMI 3.0: fmi3Functions.c and sources/buildDescription.xml)
     documentation/index.html  documentation/README.md
     documentation/ece15_input.csv  documentation/ece15_result.csv   (the reference result)
 
