@@ -140,13 +140,15 @@ def test_page_follows_the_replay_and_shows_the_excursion_of_a_lagging_dyno(tmp_p
                                        faults=Faults(delay_s=0.5))
             views = _watch(browser, thread)
             thread.join(30)
-            browser.wait_for("driverAid.view.run_state_text === 'run completed'", timeout_s=5)
+            final = browser.wait_for("driverAid.view.run_state_text.startsWith('run ') && driverAid.view",
+                                     timeout_s=20)
             drawn = browser.evaluate("driverAid.drawn")
             browser.screenshot(tmp_path / "driver_aid.png")
     finally:
         server.close()
     assert not outcome.get("error") and not outcome.get("aborted"), outcome
     assert outcome["result"].outcome == "completed"
+    assert final["run_state_text"] == "run completed", final
 
     run = read_run(tmp_path / "run.mcap")
     sent = {m["cycle_time_s"]: m["speed_kmh"] for _, m in run.setpoints if m["phase"] == "run"}

@@ -179,7 +179,7 @@ def test_every_command_that_takes_a_cycle_has_the_lab_options():
     from dynotools.cli import main
 
     for name in CYCLE_COMMANDS:
-        options = {o for p in main.commands[name].params for o in p.opts}
+        options = {o for p in main.get_command(None, name).params for o in p.opts}
         assert {"--time-column", "--speed-column", "--speed-channel", "--sheet"} <= options, name
 
 

@@ -227,7 +227,8 @@ def test_replay_against_dyno_sim_two_processes(channel, listener, short_cycle, t
 
     # the MCAP, read back with the mcap reader
     topics, metadata, attachments = read_mcap(log_path)
-    assert set(topics) == {"/dyno/setpoint", "/dyno/feedback", "/can/frames", "/events"}
+    assert set(topics) == {"/dyno/setpoint", "/dyno/feedback", "/can/frames", "/events", "/dyno/band",
+                           "/dyno/lookahead"}
     setpoints = topics["/dyno/setpoint"]
     feedback = topics["/dyno/feedback"]
     frames = topics["/can/frames"]
