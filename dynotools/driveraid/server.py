@@ -22,15 +22,12 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 
 from ..errors import InputError
+from ..runs.targetview import DEFAULT_LOOK_AHEAD_S, DEFAULT_LOOK_BACK_S   # the page's spans are the logs'
 from .live import DriverAidState
 from .trace import band_trace
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
-#: the view shows the target this far ahead of the cursor, s of cycle time
-DEFAULT_LOOK_AHEAD_S = 10.0
-#: and this far behind it, s of cycle time
-DEFAULT_LOOK_BACK_S = 3.0
 #: an idle event stream sends a comment this often, s (a closed page is noticed)
 KEEPALIVE_S = 1.0
 
