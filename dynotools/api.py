@@ -19,6 +19,7 @@ import numpy as np
 
 from . import _run_log
 from .cycle import KMH_PER_MPS, Cycle, load_cycle
+from .fmu import COMMUNICATION_STEP_S
 from .vehicle import Vehicle, load_vehicle
 
 __all__ = ["load_cycle", "load_vehicle", "measures", "transform", "simulate", "assess", "compare",
@@ -226,7 +227,7 @@ class Simulation:
         return self.result.plot(assessment=self.report, band_rule=band, title=title)
 
 
-def simulate(cycle, vehicle=DEFAULT_VEHICLE, *, fmu=None, step_s: float = 0.01, variable_map=None,
+def simulate(cycle, vehicle=DEFAULT_VEHICLE, *, fmu=None, step_s: float = COMMUNICATION_STEP_S, variable_map=None,
              parameters=None, limits=None, progress=None) -> Simulation:
     """Drive ``cycle`` with the driver+vehicle FMU for ``vehicle`` (:func:`dynotools.fmu.simulate.simulate_cycle`)
     and rate the run (:func:`dynotools.fmu.simulate.assess_simulation`).

@@ -75,3 +75,17 @@ def test_bad_inputs_refused_before_any_work(tmp_path):
                      "tcp://127.0.0.1:9", "-o", tmp_path / "y")
     assert result.returncode == 2 and "cannot connect" in result.stderr
     assert not (tmp_path / "y").exists()
+
+
+def test_drivable_sweep_gives_a_cycle_the_fmu_can_drive(tmp_path):
+    """HWFET made NEDC-equivalent for the weak30kw car: without --drivable the FMU check finds it NOT
+    FEASIBLE (5.7 km/h RMSSE, tests/test_transform_drivable.py); with it every pair passes."""
+    result = run_cli("sweep", "--cycles", "hwfet", "--vehicles", "weak30kw", "--like", "nedc", "--drivable",
+                     "--simulate", "-o", tmp_path / "s", "--json", "-q", "--workers", "1")
+    assert result.returncode == 0, result.stderr
+    (row,) = json.loads(result.stdout)
+    assert row["status"] == "ok" and row["feasible"] is True and row["rmsse_kmh"] < 1.0
+    report = json.loads((tmp_path / "s" / "hwfet__weak30kw" / "transform.json").read_text())
+    assert report["inputs"]["drivable"] is not None
+    refused = run_cli("sweep", "--cycles", "hwfet", "--vehicles", "weak30kw", "--drivable", "-o", tmp_path / "t")
+    assert refused.returncode == 2 and "--drivable" in refused.stderr and not (tmp_path / "t").exists()

@@ -10,6 +10,7 @@ import click
 
 from ..cycle import load_cycle, save_cycle
 from ..errors import InputError, NotFeasible
+from ..fmu import COMMUNICATION_STEP_S
 from ..vehicle import load_vehicle
 from .app import echo_json, format_table, json_option, main, vehicle_option
 from .cyclefiles import cycle_file_options
@@ -80,7 +81,7 @@ def fmu_path_option(fmu, quiet: bool):
 @click.option("--param", "params", multiple=True, metavar="NAME=VALUE",
               help="Set an FMU parameter (SI units, as in the FMU), e.g. --param driver_tau_s=0.8; repeatable. "
                    "Overrides the value from the vehicle.")
-@click.option("--step-s", "step_s", type=float, default=0.01, show_default=True,
+@click.option("--step-s", "step_s", type=float, default=COMMUNICATION_STEP_S, show_default=True,
               help="Communication step of the closed loop, s.")
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Write the driven speed trace (time_s,speed_kmh at the cycle's time step).")

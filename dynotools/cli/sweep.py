@@ -9,6 +9,7 @@ import click
 from ..cycle import load_cycle
 from ..errors import InputError
 from ..fileio import check_distinct_paths, make_output_dir
+from ..fmu import COMMUNICATION_STEP_S
 from ..pipelines.sweep import MAX_PAIRS, TABLE_COLUMNS, run_sweep, sweep_items, write_table
 from ..pipelines.workers import check_workers, dask_executor, local_executor, usable_cpus
 from ..vehicle import load_vehicle
@@ -42,9 +43,13 @@ def _split(values):
               help="Vehicles (names or TOML paths), separated by commas or the option repeated.")
 @click.option("--like", "like", default=None, metavar="CYCLE",
               help="Also transform each cycle to be equivalent to this one (alpha, beta, gamma) for each vehicle.")
+@click.option("--drivable", is_flag=True,
+              help="With --like: bound the transformed cycle's wheel force, power and brake force by each vehicle's "
+                   "limits (as `transform --drivable`), so that --simulate can drive it.")
 @click.option("--simulate", is_flag=True,
               help="Also run the FMU feasibility check (on the transformed cycle with --like, else the original).")
-@click.option("--step-s", type=float, default=0.01, show_default=True, help="FMU communication step, s.")
+@click.option("--step-s", type=float, default=COMMUNICATION_STEP_S, show_default=True,
+              help="FMU communication step, s.")
 @click.option("--workers", type=int, default=None, metavar="N",
               help="Local worker processes (default: the number of CPUs; at most 4 per CPU, more is refused). "
                    "Workers die with the sweep.")
@@ -54,7 +59,7 @@ def _split(values):
               help="Output folder: results.csv plus one folder per pair.")
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON on stdout.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
-def sweep_command(cycles, vehicles, like, simulate, step_s, workers, dask_address, out_dir, as_json, quiet):
+def sweep_command(cycles, vehicles, like, drivable, simulate, step_s, workers, dask_address, out_dir, as_json, quiet):
     """Measures, transformations (--like) and FMU checks (--simulate) over every cycle x vehicle pair.
 
     Writes OUT/results.csv (one row per pair; a failed pair has status 'error' and its error, and does
@@ -74,7 +79,10 @@ def sweep_command(cycles, vehicles, like, simulate, step_s, workers, dask_addres
         load_cycle(like)
     check_distinct_paths(inputs=[("--cycles", c) for c in cycles] + [("--vehicles", v) for v in vehicles]
                          + [("--like", like)], outputs={"results.csv": out_dir / "results.csv"})
-    items = sweep_items(cycles, vehicles, like=like, simulate=simulate, out_dir=out_dir.resolve(), step_s=step_s)
+    if drivable and not like:
+        raise InputError("--drivable: only with --like (it bounds the transformation)")
+    items = sweep_items(cycles, vehicles, like=like, simulate=simulate, out_dir=out_dir.resolve(), step_s=step_s,
+                        drivable=drivable)
     bar = ProgressBar(len(items), "sweep", quiet=quiet)
 
     def progress(done, total, row):

@@ -11,3 +11,6 @@ closed loop.
 - :mod:`dynotools.fmu.simulate`: :func:`~dynotools.fmu.simulate.simulate_cycle`, the closed loop over
   a whole cycle, and the drive-quality report of a simulated run.
 """
+
+#: the communication step of a closed-loop simulation unless told otherwise, s (what every caller defaults to)
+COMMUNICATION_STEP_S = 0.01

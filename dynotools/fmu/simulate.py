@@ -45,6 +45,7 @@ from ..cycle import KMH_PER_MPS, Cycle
 from ..errors import InputError
 from ..physics import TARGET_SMOOTHING_WINDOW_S, smoothed_target_acceleration, target_acceleration
 from ..vehicle import Vehicle, load_vehicle
+from . import COMMUNICATION_STEP_S
 from .runtime import FmuModel, vehicle_parameters
 
 #: limit outputs of the DriverVehicle FMU and how a report names them
@@ -220,7 +221,7 @@ def simulation_parameters(vehicle: Vehicle, cycle: Cycle) -> dict:
     return values
 
 
-def simulate_cycle(cycle: Cycle, vehicle, fmu_path=None, step_s: float = 0.01, variable_map=None,
+def simulate_cycle(cycle: Cycle, vehicle, fmu_path=None, step_s: float = COMMUNICATION_STEP_S, variable_map=None,
                    parameters=None, progress=None, preview_s: float | None = None,
                    smoothing_s: float | None = None) -> SimulationResult:
     """Drive ``cycle`` with the driver+vehicle FMU in closed loop; see the module docstring.

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..fileio import atomic_write
+from ..fmu import COMMUNICATION_STEP_S
 
 #: most cycle x vehicle pairs of one sweep (each one is a future in memory and a folder on disk)
 MAX_PAIRS = 10_000
@@ -43,9 +44,11 @@ class SweepItem:
     like: str | None
     simulate: bool
     out_dir: str
-    step_s: float = 0.01
+    step_s: float = COMMUNICATION_STEP_S
     #: how lab files among the cycles are read (a :class:`dynotools.labfiles.LabColumns`; None: by their header)
     lab_columns: object = None
+    #: the transformation also bounds force and power by the vehicle's limits (``transform(drivable=True)``)
+    drivable: bool = False
 
 
 def _slug(text: str) -> str:
@@ -95,7 +98,7 @@ def _run_item(item: SweepItem) -> dict:
             stage = "transform"
             from ..transform import transform
 
-            result = transform(cycle, vehicle, like=item.like)
+            result = transform(cycle, vehicle, like=item.like, drivable=item.drivable)
             save_cycle(result.cycle, folder / "transformed.csv")
             _write_json(folder / "transform.json", result.report)
             achieved = compute_measures(result.cycle, vehicle)
@@ -137,7 +140,8 @@ def _write_json(path: Path, obj) -> None:
         json.dump(obj, handle, indent=2, default=float)
 
 
-def sweep_items(cycles, vehicles, like=None, simulate=False, out_dir="sweep", step_s=0.01) -> list[SweepItem]:
+def sweep_items(cycles, vehicles, like=None, simulate=False, out_dir="sweep", step_s=COMMUNICATION_STEP_S,
+                drivable=False) -> list[SweepItem]:
     """Every cycle x vehicle pair, cycles outermost, in the order given (at most :data:`MAX_PAIRS`)."""
     from ..errors import InputError
 
@@ -154,7 +158,8 @@ def sweep_items(cycles, vehicles, like=None, simulate=False, out_dir="sweep", st
     from ..labfiles import active_columns
 
     columns = active_columns()   # the workers read the lab files the way the caller does
-    return [SweepItem(str(c), str(v), like, simulate, str(out_dir), step_s, columns) for c in cycles for v in vehicles]
+    return [SweepItem(str(c), str(v), like, simulate, str(out_dir), step_s, columns, drivable)
+            for c in cycles for v in vehicles]
 
 
 def run_sweep(items, executor: concurrent.futures.Executor, progress=None) -> list[dict]:
