@@ -52,3 +52,25 @@ def fmu_source_dir(model: str = "DriverVehicle") -> Path:
 def vehicles_dir() -> Path:
     """Folder of the built-in vehicle TOML files."""
     return _PACKAGE_DIR / "vehicles"
+
+
+def shipped_names(folder: Path, suffix: str = ".toml") -> list[str]:
+    """Names (file stems) of the shipped files of ``folder`` with ``suffix``, sorted."""
+    return sorted(p.stem for p in folder.glob(f"*{suffix}"))
+
+
+def named_file(spec, folder: Path, what: str, suffix: str = ".toml") -> Path:
+    """The file ``spec`` names: a path that exists, else the shipped ``folder/SPEC{suffix}`` for a bare
+    name. Anything else is an InputError that lists the shipped names (``what``: "built-in vehicle", ...)."""
+    from .errors import InputError
+
+    text_spec = str(spec)
+    path = Path(text_spec)
+    if path.exists():
+        return path
+    shipped = folder / f"{text_spec}{suffix}"
+    if path.suffix == "" and shipped.is_file():
+        return shipped
+    names = shipped_names(folder, suffix)
+    kind = what.split()[0]   # "built-in" or "shipped"
+    raise InputError(f"{text_spec}: no such file and not a {what} ({kind}: {', '.join(names)})")

@@ -50,7 +50,6 @@ from __future__ import annotations
 import difflib
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -58,7 +57,7 @@ from . import physics
 from .cycle import KMH_PER_MPS
 from .errors import InputError, VehicleFileError
 from .physics import G_MPS2
-from .resources import vehicles_dir
+from .resources import named_file, shipped_names, vehicles_dir
 
 try:  # Python 3.11+
     import tomllib
@@ -403,22 +402,14 @@ def vehicle_from_dict(data: dict, where: str = "<vehicle>", default_name: str = 
 
 def builtin_vehicle_names() -> list[str]:
     """Names of the shipped vehicles."""
-    return sorted(p.stem for p in vehicles_dir().glob("*.toml"))
+    return shipped_names(vehicles_dir())
 
 
 def load_vehicle(spec) -> Vehicle:
     """A vehicle from a TOML path or a built-in name (``paper``, ...)."""
     if isinstance(spec, Vehicle):
         return spec
-    text_spec = str(spec)
-    path = Path(text_spec)
-    if not path.exists():
-        builtin = vehicles_dir() / f"{text_spec}.toml"
-        if path.suffix == "" and builtin.is_file():
-            path = builtin
-        else:
-            raise InputError(f"{text_spec}: no such file and not a built-in vehicle "
-                             f"(built-in: {', '.join(builtin_vehicle_names())})")
+    path = named_file(spec, vehicles_dir(), "built-in vehicle")
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as err:

@@ -51,7 +51,7 @@ import numpy as np
 
 from ..cycle import MIN_SAMPLES, Cycle, concatenate, load_cycle, phase_label_fault, read_text_file
 from ..errors import InputError
-from ..resources import procedures_dir
+from ..resources import named_file, procedures_dir, shipped_names
 from ..units import KMH_PER_MPS
 
 try:
@@ -176,7 +176,7 @@ def _distance_m(cycle: Cycle) -> float:
 
 def builtin_procedure_names() -> list[str]:
     """Names of the shipped procedures, sorted."""
-    return sorted(p.stem for p in procedures_dir().glob("*.toml"))
+    return shipped_names(procedures_dir())
 
 
 def is_procedure_spec(spec) -> bool:
@@ -192,15 +192,7 @@ def load_procedure(spec) -> Procedure:
 
     Anything wrong is one :class:`InputError` line naming the file, the key and the fault.
     """
-    text_spec = str(spec)
-    path = Path(text_spec)
-    if not path.exists():
-        builtin = procedures_dir() / f"{text_spec}.toml"
-        if path.suffix == "" and builtin.is_file():
-            path = builtin
-        else:
-            raise InputError(f"{text_spec}: no such file and not a shipped procedure "
-                             f"(shipped: {', '.join(builtin_procedure_names())})")
+    path = named_file(spec, procedures_dir(), "shipped procedure")
     text = read_text_file(path, "procedure file (TOML)")
     try:
         data = tomllib.loads(text)
