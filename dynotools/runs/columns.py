@@ -14,12 +14,13 @@ package), forces in N, accelerations in m/s^2, times in s.
 from __future__ import annotations
 
 import base64
-import functools
+import itertools
 import math
 import operator
 from array import array
 from dataclasses import dataclass
 
+from .frametext import FLAG_EXTENDED, FLAG_RX, FrameArrays, decode_base64_texts
 from .schema import EVENTS_TOPIC, FEEDBACK_TOPIC, FRAMES_TOPIC, SETPOINT_TOPIC
 
 NAN = math.nan
@@ -70,8 +71,6 @@ CHANNELS = (
 #: the topics of the channels, in the order of :data:`CHANNELS`
 CHANNEL_TOPICS = (SETPOINT_TOPIC, FEEDBACK_TOPIC)
 
-FLAG_RX, FLAG_EXTENDED = 1, 2
-
 
 def _number(value) -> float:
     try:
@@ -101,12 +100,18 @@ class RunColumns:
         self.events = []
 
     def add(self, topic: str, log_times_ns, messages) -> None:
-        """Add a batch of messages of ``topic`` (a sink of :func:`dynotools.runs.read_run`)."""
+        """Add a batch of messages of ``topic`` (a sink of :func:`dynotools.runs.read_run`); the frames
+        as dicts or as one :class:`~dynotools.runs.frametext.FrameArrays`."""
         if topic == FRAMES_TOPIC:
             self._add_frames(log_times_ns, messages)
         elif topic in self.times:
             self.times[topic].extend(log_times_ns)
             channels = self._by_topic[topic]
+            block = self._field_block(channels, messages) if len(messages) >= 16 else None
+            if block is not None:
+                for j, channel in enumerate(channels):
+                    self.values[channel].frombytes(block[:, j].tobytes())
+                return
             for channel, values in zip(channels, self._field_values(channels, messages)):
                 try:
                     self.values[channel].extend(values)
@@ -114,6 +119,20 @@ class RunColumns:
                     self.values[channel].extend(_number(v) for v in values)
         elif topic == EVENTS_TOPIC:
             self.events.extend((t, m.get("level", 0), m.get("message", "")) for t, m in zip(log_times_ns, messages))
+
+    @staticmethod
+    def _field_block(channels, messages):
+        """The values of the channels' fields in ``messages`` as one messages x channels float array,
+        taken with one ``itemgetter`` per message and converted by numpy at once; None when a message
+        lacks a field or a value is not a number (then :meth:`_field_values` takes them one by one)."""
+        import numpy as np
+
+        try:
+            rows = list(map(operator.itemgetter(*(channel.field for channel in channels)), messages))
+            block = np.array(rows, dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return block if block.shape == (len(messages), len(channels)) else None
 
     @staticmethod
     def _field_values(channels, messages):
@@ -130,8 +149,11 @@ class RunColumns:
         return list(zip(*rows)) if len(fields) > 1 else [rows]
 
     def _add_frames(self, log_times_ns, messages) -> None:
+        if isinstance(messages, FrameArrays):
+            self._add_frame_arrays(messages)
+            return
         texts = [m.get("data", "") for m in messages]
-        data = _decode_base64(texts)
+        data = decode_base64_texts(texts)
         if data is None:
             chunks = [base64.b64decode(t) for t in texts]
             lengths, data = [len(c) for c in chunks], b"".join(chunks)
@@ -143,6 +165,15 @@ class RunColumns:
         self.frame_flags.extend([(m.get("direction") == "rx") | (bool(m.get("is_extended_id")) << 1)
                                  for m in messages])
         self.frame_times.extend(log_times_ns)
+
+    def _add_frame_arrays(self, frames) -> None:
+        import numpy as np
+
+        self.frame_times.frombytes(np.ascontiguousarray(frames.log_times_ns, dtype=np.int64).tobytes())
+        self.frame_ids.frombytes(np.ascontiguousarray(frames.ids, dtype=np.uint32).tobytes())
+        self.frame_flags.frombytes(np.ascontiguousarray(frames.flags, dtype=np.uint8).tobytes())
+        self.frame_lengths.extend(frames.lengths.tolist())     # a length past 255 is refused, as for dicts
+        self.frame_data += frames.data
 
     # ------------------------------------------------------------------ views
 
@@ -168,26 +199,40 @@ class RunColumns:
             offset += length
 
     def can_messages(self):
-        """Every frame as a ``can.Message`` (:func:`can_message`), in log time order (a stable sort of
-        the order logged)."""
+        """Every frame as a ``can.Message`` (as :func:`can_message` makes it), in log time order (a stable
+        sort of the order logged). The messages are made by ``map`` over columns, with ``can.Message``'s
+        arguments by position (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
+        channel, dlc, data, is_fd, is_rx: its documented order), each data a ``bytearray`` of its own."""
         import can
         import numpy as np
 
         n = self.frame_count
         if not n:
-            return
+            return iter(())
         times = np.frombuffer(self.frame_times, dtype=np.int64)
-        order = np.argsort(times, kind="stable")
         lengths = np.frombuffer(self.frame_lengths, dtype=np.uint8)
-        starts = (np.cumsum(lengths, dtype=np.int64) - lengths)[order].tolist()
-        flags = np.frombuffer(self.frame_flags, dtype=np.uint8)[order]
-        data, message = bytes(self.frame_data), can.Message
-        for t, ident, extended, rx, start, length in zip(
-                (times[order] / 1e9).tolist(), np.frombuffer(self.frame_ids, dtype=np.uint32)[order].tolist(),
-                ((flags & FLAG_EXTENDED) != 0).tolist(), ((flags & FLAG_RX) != 0).tolist(), starts,
-                lengths[order].tolist()):
-            yield message(timestamp=t, arbitration_id=ident, is_extended_id=extended, is_rx=rx, dlc=length,
-                          data=data[start:start + length], channel=0)
+        flags = np.frombuffer(self.frame_flags, dtype=np.uint8)
+        ids = np.frombuffer(self.frame_ids, dtype=np.uint32)
+        datas = _split(self.frame_data, lengths)
+        if (times[1:] < times[:-1]).any():
+            order = np.argsort(times, kind="stable")
+            times, lengths, flags, ids = times[order], lengths[order], flags[order], ids[order]
+            datas = [datas[i] for i in order.tolist()]
+        no = itertools.repeat(False)
+        return map(can.Message, (times / 1e9).tolist(), ids.tolist(), ((flags & FLAG_EXTENDED) != 0).tolist(),
+                   no, no, itertools.repeat(0), lengths.tolist(), datas, no, ((flags & FLAG_RX) != 0).tolist())
+
+
+def _split(data: bytearray, lengths) -> list:
+    """``data`` cut into one ``bytearray`` per frame of ``lengths`` (numpy array), in order."""
+    import numpy as np
+
+    view = memoryview(data)
+    if len(lengths) and (lengths == lengths[0]).all():
+        size = int(lengths[0])
+        return list(map(bytearray, (view[i:i + size] for i in range(0, size * len(lengths), size))))
+    ends = np.cumsum(lengths, dtype=np.int64).tolist()
+    return list(map(bytearray, map(view.__getitem__, map(slice, [0, *ends[:-1]], ends))))
 
 
 def can_message(log_time_ns: int, message: dict):
@@ -201,54 +246,11 @@ def can_message(log_time_ns: int, message: dict):
                        dlc=len(data), data=data, channel=0)
 
 
-_ALPHABET = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/"
-
-
-@functools.lru_cache(maxsize=1)
-def _base64_table():
-    """Character code -> 6-bit value (``=`` 0, anything else 255)."""
-    import numpy as np
-
-    table = np.full(256, 255, dtype=np.uint8)
-    table[np.frombuffer(_ALPHABET, dtype=np.uint8)] = np.arange(64, dtype=np.uint8)
-    table[ord("=")] = 0
-    return table
-
-
-def _decode_base64(texts):
-    """The bytes of base64 strings of one length (the frames of a run are mostly 8 bytes each), decoded
-    together with numpy; None when their lengths or padding differ or a character is not base64 (the
-    caller then decodes them one by one)."""
-    import numpy as np
-
-    if len(texts) < 16:         # a few: one by one is quicker than setting up the arrays
-        return None
-    lengths = set(map(len, texts))
-    width = len(texts[0])
-    if len(lengths) != 1 or width % 4:
-        return None
-    if width == 0:
-        return b""
-    pad = len(texts[0]) - len(texts[0].rstrip("="))
-    try:
-        raw = np.frombuffer("".join(texts).encode("ascii"), dtype=np.uint8).reshape(len(texts), width // 4, 4)
-    except UnicodeEncodeError:
-        return None
-    values = _base64_table()[raw]
-    padding = raw == ord("=")
-    if (values == 255).any() or padding.sum() != pad * len(texts) or (pad and not padding[:, -1, 4 - pad:].all()):
-        return None
-    v = values.astype(np.uint32)
-    triple = (v[..., 0] << 18) | (v[..., 1] << 12) | (v[..., 2] << 6) | v[..., 3]
-    out = np.stack([triple >> 16, (triple >> 8) & 255, triple & 255], axis=-1).astype(np.uint8)
-    return out.reshape(len(texts), -1)[:, :width // 4 * 3 - pad].tobytes()
-
-
 def read_columns(path, topics=None) -> tuple:
     """(:class:`RunColumns`, :class:`~dynotools.runs.reader.RunLog` without its messages) of a log;
     ``topics``: only these (default: all)."""
     from .reader import read_run
 
     columns = RunColumns()
-    run = read_run(path, sink=columns.add, topics=topics)
+    run = read_run(path, sink=columns.add, topics=topics, frame_arrays=True)
     return columns, run

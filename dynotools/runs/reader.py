@@ -9,6 +9,7 @@ import os
 import struct
 from dataclasses import dataclass, field
 
+import orjson
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.opcode import Opcode
@@ -72,13 +73,16 @@ def unfinished_logs(path) -> list:
     return sorted(found, key=lambda p: p.stat().st_mtime)
 
 
-def read_run(path, sink=None, topics=None) -> RunLog:
+def read_run(path, sink=None, topics=None, frame_arrays: bool = False) -> RunLog:
     """Read a replay's MCAP file (records decoded by the mcap package's record classes).
 
     ``sink``: called as ``sink(topic, log_times_ns, messages)`` with each batch of messages of the replay
-    topics, in file order, instead of keeping them in the :class:`RunLog` and counting the frames (an
-    export reads a long run into columns that way); metadata and attachments are kept either way.
-    ``topics``: only these topics' messages are decoded (default: all the replay topics).
+    topics, in file order per topic, instead of keeping them in the :class:`RunLog` and counting the
+    frames (an export reads a long run into columns that way); metadata and attachments are kept either
+    way. ``topics``: only these topics' messages are decoded (default: all the replay topics); the
+    others are passed over undecoded. ``frame_arrays`` (with a ``sink``): ``/can/frames`` batches may
+    come as one :class:`~dynotools.runs.frametext.FrameArrays` instead of a list of dicts (the texts in
+    the recorder's layout are then parsed with numpy, see :mod:`dynotools.runs.frametext`).
 
     A file cut short (a crashed or killed run, a disk that filled up, an interrupted copy) is read up
     to its last complete record: every message before the cut is given back, and
@@ -92,7 +96,7 @@ def read_run(path, sink=None, topics=None) -> RunLog:
             size = os.fstat(handle.fileno()).st_size
             readable = _complete_prefix(handle, size, path)
             wanted = set(TOPIC_SCHEMAS if topics is None else topics)
-            _read_records(run, handle, readable, sink or _collect(run), wanted)
+            _read_records(run, handle, readable, sink or _collect(run), wanted, frame_arrays and sink is not None)
     except FileNotFoundError:
         unfinished = unfinished_logs(path)
         hint = f" (the unfinished log of a run that did not end is {unfinished[-1]})" if unfinished else ""
@@ -170,8 +174,8 @@ def _top_records(handle, limit: int):
         pos += length
 
 
-def _read_records(run, handle, limit, sink, wanted) -> None:
-    schemas, channels = {}, {}
+def _read_records(run, handle, limit, sink, wanted, frame_arrays=False) -> None:
+    reading = _Reading(run, sink, wanted, frame_arrays)
     chunk, indexes = None, []     # a chunk waits for the message indexes that follow it
     for opcode, content in _top_records(handle, limit):
         if opcode == Opcode.MESSAGE_INDEX:
@@ -179,17 +183,19 @@ def _read_records(run, handle, limit, sink, wanted) -> None:
                 indexes.append(content)
             continue
         if chunk is not None:
-            _read_chunk_with(run, chunk, indexes, schemas, channels, sink, wanted)
+            reading.add_chunk(chunk, indexes)
             chunk, indexes = None, []
         stream = ReadDataStream(io.BytesIO(content))
         record = (Message.read(stream, len(content)) if opcode == Opcode.MESSAGE
                   else _READ_OPCODES[opcode].read(stream))
         if isinstance(record, Chunk):
             chunk = record
-        elif isinstance(record, (Schema, Channel)):
-            _register(run, record, schemas, channels)
+            continue
+        reading.flush()
+        if isinstance(record, (Schema, Channel)):
+            _register(run, record, reading.schemas, reading.channels)
         elif isinstance(record, Message):
-            _deliver(run, channels, {record.channel_id: ([record.log_time], [record.data])}, sink, wanted)
+            reading.deliver({record.channel_id: ([record.log_time], [record.data])})
         elif isinstance(record, Metadata):
             run.metadata[record.name] = dict(record.metadata)
         elif isinstance(record, Attachment):
@@ -197,64 +203,179 @@ def _read_records(run, handle, limit, sink, wanted) -> None:
         elif isinstance(record, Footer):
             run.complete = True
     if chunk is not None:
-        _read_chunk_with(run, chunk, indexes, schemas, channels, sink, wanted)
+        reading.add_chunk(chunk, indexes)
+    reading.flush()
 
 
-def _read_chunk_with(run, chunk, indexes, schemas, channels, sink, wanted) -> None:
-    """One chunk: framed with numpy from its message indexes when they cover all of it (messages only),
-    else record by record (a chunk that also holds schemas or channels, or has no index: the last of a
-    file cut short)."""
-    data_stream, length = get_chunk_data_stream(chunk)
-    data = data_stream.read(length)
-    if not (indexes and _read_indexed_chunk(run, data, indexes, channels, sink, wanted)):
-        _read_chunk(run, data, schemas, channels, sink, wanted)
+#: decompressed bytes of indexed chunks framed together (a few large numpy operations instead of many
+#: small ones per 64 KiB chunk), and kept in memory until then
+_BATCH_BYTES = 4 * 1024 * 1024
+
+
+class _Reading:
+    """The chunks of one file being read: indexed chunks wait in a batch that is framed with numpy from
+    their message indexes (:func:`_frame_batch`); a chunk without index, or one that holds other records
+    than messages (schemas, channels), is read record by record (:func:`_read_chunk`)."""
+
+    def __init__(self, run, sink, wanted, frame_arrays):
+        self.run, self.sink, self.wanted, self.frame_arrays = run, sink, wanted, frame_arrays
+        self.schemas, self.channels = {}, {}
+        self.batch, self.batch_bytes = [], 0
+
+    def add_chunk(self, chunk, indexes) -> None:
+        data_stream, length = get_chunk_data_stream(chunk)
+        data = data_stream.read(length)
+        if not indexes:
+            self.flush()
+            _read_chunk(self, data)
+            return
+        self.batch.append((data, indexes))
+        self.batch_bytes += len(data)
+        if self.batch_bytes >= _BATCH_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        """Frame and deliver the batch, in file order: runs of chunks that are messages only together,
+        the others record by record."""
+        if not self.batch:
+            return
+        batch, self.batch, self.batch_bytes = self.batch, [], 0
+        framed = _frame_batch(batch)
+        chunk_ok = framed.chunk_ok
+        k = 0
+        while k < len(batch):
+            if not chunk_ok[k]:
+                _read_chunk(self, batch[k][0])
+                k += 1
+                continue
+            last = k
+            while last + 1 < len(batch) and chunk_ok[last + 1]:
+                last += 1
+            self.deliver_framed(framed, k, last)
+            k = last + 1
+
+    def deliver_framed(self, framed, first: int, last: int) -> None:
+        """Deliver the messages of chunks ``first``..``last`` of a framed batch, per channel in file order."""
+        import numpy as np
+
+        offset, length, channel_ids = framed.offset, framed.length, framed.channel
+        if first > 0 or last < len(framed.chunk_ok) - 1:
+            inside = (framed.chunk >= first) & (framed.chunk <= last)
+            offset, length, channel_ids = offset[inside], length[inside], channel_ids[inside]
+        present, first_at = np.unique(channel_ids, return_index=True)
+        for channel_id in present[np.argsort(first_at)].tolist():
+            channel = self.channels.get(channel_id)
+            if channel is None or channel.topic not in self.wanted:
+                continue
+            mine = channel_ids == channel_id
+            at = offset[mine]
+            starts = (at + _MESSAGE_START).tolist()
+            ends = (at + _RECORD_HEADER.size + length[mine]).tolist()
+            times = _u64_at(framed.data, at + _LOG_TIME_AT).astype(np.int64)
+            big = framed.data
+            datas = [big[a:b] for a, b in zip(starts, ends)]
+            if self.frame_arrays and channel.topic == FRAMES_TOPIC:
+                self.sink(channel.topic, times, self.decode_frames(channel, times, datas))
+                continue
+            time_list = times.tolist()
+            self.sink(channel.topic, time_list, _decode_messages(self.run, channel, time_list, datas))
+
+    def decode_frames(self, channel, times, datas):
+        """The :class:`~dynotools.runs.frametext.FrameArrays` of ``/can/frames`` texts: the recorder's
+        layout parsed with numpy, the others as JSON."""
+        import numpy as np
+
+        from .frametext import frame_arrays, parse_frame_texts
+
+        parsed = parse_frame_texts(datas)
+        left = np.flatnonzero(~parsed[0]).tolist()
+        fallback = (_decode_messages(self.run, channel, [times[i] for i in left], [datas[i] for i in left])
+                    if left else [])
+        return frame_arrays(times, *parsed, fallback)
+
+    def deliver(self, batch) -> None:
+        """Decode the messages of the wanted topics in ``batch`` (channel id -> (log times, data)) and
+        hand them on per topic."""
+        for channel_id, (times, datas) in batch.items():
+            channel = self.channels.get(channel_id)
+            if channel is not None and channel.topic in self.wanted:
+                self.sink(channel.topic, times, _decode_messages(self.run, channel, times, datas))
 
 
 _INDEX_HEADER = struct.Struct("<HI")    # channel id, byte length of the (log time, offset) pairs
+_MESSAGE_START = 31                     # record header, channel id, sequence, log and publish time
+_LOG_TIME_AT = 15                       # record header, channel id, sequence
 
 
-def _read_indexed_chunk(run, data, indexes, channels, sink, wanted) -> bool:
-    """Deliver the messages of a chunk's ``data`` located by its message ``indexes`` (one per channel:
-    (log time, offset) of each message), in file order per channel. False (nothing delivered) when the
-    messages do not make up the whole chunk."""
+@dataclass
+class _Framed:
+    """The messages of a batch of chunks located by their message indexes: ``data`` the chunks' bytes one
+    after the other (``raw`` the same as a uint8 array); per message, sorted by position: ``offset`` in
+    ``data``, ``length`` of its record's content, ``chunk`` and ``channel``; ``chunk_ok`` per chunk: its
+    indexed messages make up all of it (else it holds other records, or its index is wrong)."""
+
+    data: bytes
+    raw: object
+    offset: object
+    length: object
+    chunk: object
+    channel: object
+    chunk_ok: object
+
+
+def _frame_batch(batch) -> _Framed:
+    """Locate the messages of ``batch`` (chunk data, message indexes) with numpy."""
     import numpy as np
 
-    located = []
-    for content in indexes:
-        channel_id, size = _INDEX_HEADER.unpack_from(content)
-        pairs = np.frombuffer(content, dtype="<u8", count=size // 8, offset=_INDEX_HEADER.size).reshape(-1, 2)
-        located.append((channel_id, pairs[:, 1].astype(np.int64)))
+    data = b"".join(d for d, _ in batch)
     raw = np.frombuffer(data, dtype=np.uint8)
-    total = 0
-    framed = []
-    for channel_id, offsets in located:
-        offsets = np.sort(offsets)
-        if offsets.size and (offsets[-1] + 31 > raw.size or (raw[offsets] != int(Opcode.MESSAGE)).any()):
-            return False
-        lengths = _u64_at(raw, offsets + 1)
-        times = _u64_at(raw, offsets + 15)
-        total += int((lengths + 9).sum())
-        framed.append((channel_id, offsets, lengths, times))
-    if total != len(data):
-        return False
-    framed.sort(key=lambda item: int(item[1][0]) if item[1].size else 0)
-    for channel_id, offsets, lengths, times in framed:
-        channel = channels.get(channel_id)
-        if channel is None or channel.topic not in wanted or not offsets.size:
-            continue
-        starts = (offsets + 31).tolist()
-        ends = (offsets + 9 + lengths.astype(np.int64)).tolist()
-        datas = [data[a:b] for a, b in zip(starts, ends)]
-        time_list = times.tolist()
-        sink(channel.topic, time_list, _decode_messages(run, channel, time_list, datas))
-    return True
+    sizes = np.array([len(d) for d, _ in batch], dtype=np.int64)
+    bases = np.cumsum(sizes) - sizes
+    chunk_ok = np.ones(len(batch), dtype=bool)
+    pairs, counts, channel_ids, chunk_ids = [], [], [], []
+    for k, (_data, indexes) in enumerate(batch):
+        for content in indexes:
+            channel_id, size = _INDEX_HEADER.unpack_from(content)
+            if size % 16 or _INDEX_HEADER.size + size > len(content):
+                chunk_ok[k] = False
+                continue
+            pairs.append(np.frombuffer(content, dtype="<u8", count=size // 8, offset=_INDEX_HEADER.size))
+            counts.append(size // 16)
+            channel_ids.append(channel_id)
+            chunk_ids.append(k)
+    local = np.concatenate(pairs)[1::2].astype(np.int64) if pairs else np.zeros(0, dtype=np.int64)
+    chunk = np.repeat(np.array(chunk_ids, dtype=np.int64), counts)
+    channel = np.repeat(np.array(channel_ids, dtype=np.int64), counts)
+    fits = (local >= 0) & (local + _MESSAGE_START <= sizes[chunk])
+    offset = np.where(fits, local, 0) + bases[chunk]
+    length = _u64_at(data, offset + 1).astype(np.int64)
+    fits &= (raw[offset] == int(Opcode.MESSAGE)) & (length >= _MESSAGE_START - _RECORD_HEADER.size) & (
+        length <= sizes[chunk] - local - _RECORD_HEADER.size)
+    order = np.argsort(offset, kind="stable")
+    offset, length, chunk, channel, fits = offset[order], length[order], chunk[order], channel[order], fits[order]
+    ends = offset + _RECORD_HEADER.size + length
+    chunk_ok[chunk[~fits]] = False
+    chunk_ok[np.bincount(chunk, minlength=len(batch)) == 0] = False     # no messages: other records
+    same = chunk[1:] == chunk[:-1]
+    chunk_ok[chunk[1:][same & (ends[:-1] != offset[1:])]] = False       # a gap or an overlap
+    first = np.ones(len(chunk), dtype=bool)
+    first[1:] = ~same
+    chunk_ok[chunk[first][offset[first] != bases[chunk[first]]]] = False
+    last = np.ones(len(chunk), dtype=bool)
+    last[:-1] = ~same
+    chunk_ok[chunk[last][ends[last] != (bases + sizes)[chunk[last]]]] = False
+    return _Framed(data, raw, offset, length, chunk, channel, chunk_ok)
 
 
-def _u64_at(raw, offsets):
-    """The little-endian uint64 at each of ``offsets`` in the byte array ``raw``."""
+def _u64_at(data: bytes, offsets):
+    """The little-endian uint64 at each of ``offsets`` in ``data`` (clipped to its last eight bytes),
+    gathered from a view of ``data`` with one (unaligned) uint64 starting at every byte."""
     import numpy as np
 
-    return raw[offsets[:, None] + np.arange(8)].copy().view("<u8").ravel()
+    if len(data) < 8:
+        return np.zeros(len(offsets), dtype=np.uint64)
+    every_byte = np.ndarray(shape=(len(data) - 7,), dtype="<u8", buffer=data, strides=(1,))
+    return every_byte[np.minimum(offsets, len(data) - 8)]
 
 
 def _register(run, record, schemas, channels) -> None:
@@ -269,7 +390,7 @@ def _register(run, record, schemas, channels) -> None:
 _MESSAGE_HEADER = struct.Struct("<HIQQ")   # channel id, sequence, log time, publish time
 
 
-def _read_chunk(run, data, schemas, channels, sink, wanted) -> None:
+def _read_chunk(reading, data) -> None:
     """The records of one chunk's ``data``: messages framed with ``struct`` (the per-record objects of
     ``mcap``'s chunk reader would cost most of the reading), schemas and channels read by ``mcap``'s
     record classes."""
@@ -290,33 +411,30 @@ def _read_chunk(run, data, schemas, channels, sink, wanted) -> None:
             entry[0].append(log_time)
             entry[1].append(data[pos + message_header:end])
         elif opcode in (schema, channel):
-            _deliver(run, channels, batch, sink, wanted)
+            reading.deliver(batch)
             batch = {}
             content = ReadDataStream(io.BytesIO(data[pos:end]))
-            _register(run, (Schema if opcode == schema else Channel).read(content), schemas, channels)
+            _register(reading.run, (Schema if opcode == schema else Channel).read(content), reading.schemas,
+                      reading.channels)
         pos = end
-    _deliver(run, channels, batch, sink, wanted)
-
-
-def _deliver(run, channels, batch, sink, wanted) -> None:
-    """Decode the messages of the ``wanted`` topics in ``batch`` (channel id -> (log times, data)) and
-    hand them on per topic."""
-    for channel_id, (times, datas) in batch.items():
-        channel = channels.get(channel_id)
-        if channel is not None and channel.topic in wanted:
-            sink(channel.topic, times, _decode_messages(run, channel, times, datas))
+    reading.deliver(batch)
 
 
 def _decode_messages(run, channel, times, datas) -> list:
     """The JSON objects of messages of one channel, parsed as one JSON array (one call, not one per
-    message); anything wrong is then found message by message, for an error that names it."""
+    message) by orjson (the standard library's ``json`` when orjson refuses it: ``NaN``, integers past
+    64 bits); anything wrong is then found message by message, for an error that names it."""
     if channel.message_encoding != "json":
         raise InputError(f"{run.path}: {channel.topic} is encoded as {channel.message_encoding!r}, not "
                          f"JSON: not a dynotools replay log")
+    text = b"[" + b",".join(datas) + b"]"
     try:
-        payloads = json.loads(b"[" + b",".join(datas) + b"]")
-    except ValueError:
-        payloads = None
+        payloads = orjson.loads(text)
+    except ValueError:          # orjson.JSONDecodeError is a ValueError
+        try:
+            payloads = json.loads(text)
+        except ValueError:
+            payloads = None
     name = _STRING_FIELD_OF.get(channel.topic)
     if (payloads is None or len(payloads) != len(datas) or set(map(type, payloads)) != {dict}
             or not set(map(type, map(operator.methodcaller("get", name, ""), payloads))) <= {str}):
