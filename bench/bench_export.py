@@ -6,9 +6,11 @@ writes them (same topics, fields and frames). The baseline for each format does 
 with the libraries alone, in the same process: the mcap package's reader and ``json`` for the log, then
 python-can's writer for the frame formats, asammdf ``MDF.append``/``save`` for MF4 and ``csv`` for CSV.
 For the frame formats, python-can's writer alone (fed ready-made ``can.Message`` objects) is timed too:
-the floor of any conversion through it.
+the floor of any conversion through it. ``export_run`` is timed in this process (python-can and asammdf
+imported before, once), and ``python -m dynotools export`` in a fresh process (imports included); CPU
+times next to wall times (the machine is shared: wall time also counts other processes' turns).
 
-    python bench/bench_export.py [--minutes 30] [--repeat 3] [--json]
+    python bench/bench_export.py [--minutes 30] [--repeat 3] [--json] [--no-cli] [--formats .blf ...]
 """
 
 from __future__ import annotations
@@ -185,12 +187,35 @@ def timed(func, *args) -> tuple:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
+def timed_cli(log, out) -> tuple:
+    """(wall s, CPU s of the child) of ``python -m dynotools export LOG -o OUT --overwrite`` in a fresh
+    process: what a user waits for, the start of Python and the imports included (python-can imports
+    asammdf, which imports sympy: about a second on this machine)."""
+    import resource
+    import subprocess
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "dynotools", "export", str(log), "-o", str(out), "--overwrite"],
+                   check=True, stdout=subprocess.DEVNULL, cwd=Path(__file__).resolve().parent.parent)
+    wall = time.perf_counter() - wall
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--no-cli", dest="cli", action="store_false",
+                        help="do not time `python -m dynotools export` in a fresh process")
+    parser.add_argument("--formats", nargs="+", default=list(FORMATS), choices=FORMATS)
     args = parser.parse_args(argv)
+    import importlib
+
+    for name in ("can", "asammdf"):     # imported once here: the first timed run is not charged with it
+        importlib.import_module(name)
     from dynotools.runs.columns import read_columns
     from dynotools.runs.export import export_run
 
@@ -203,14 +228,17 @@ def main(argv=None) -> int:
         columns, _run = read_columns(log, topics=["/can/frames"])
         messages = list(columns.can_messages())
         del columns
-        for suffix in FORMATS:
+        for suffix in args.formats:
             out = Path(folder) / f"export{suffix}"
             base = Path(folder) / f"baseline{suffix}"
             ours = [timed(export_run, log, out, True) for _ in range(args.repeat)]
             theirs = [timed(BASELINES.get(suffix, baseline_frames), log, base) for _ in range(args.repeat)]
             alone = ([timed(writer_alone, messages, Path(folder) / f"alone{suffix}") for _ in range(args.repeat)]
                      if suffix not in BASELINES else [(float("nan"), float("nan"))])
+            cli = [timed_cli(log, Path(folder) / f"cli{suffix}") for _ in range(args.repeat)] if args.cli else \
+                [(float("nan"), float("nan"))]
             rows.append({"writer_alone_s": min(w for w, _ in alone), "writer_alone_cpu_s": min(c for _, c in alone),
+                         "cli_s": min(w for w, _ in cli), "cli_cpu_s": min(c for _, c in cli),
                          "format": suffix, "export_s": min(w for w, _ in ours), "export_cpu_s": min(c for _, c in ours),
                          "baseline_s": min(w for w, _ in theirs), "baseline_cpu_s": min(c for _, c in theirs),
                          "export_bytes": out.stat().st_size, "baseline_bytes": base.stat().st_size})
@@ -223,15 +251,17 @@ def main(argv=None) -> int:
         return 0
     print(f"{today()}  {machine()}")
     print(f"log: {args.minutes:g} min, {counts}, {log_bytes / 1e6:.1f} MB, written by the recorder in {made_s:.1f} s; "
-          f"load average {load:.1f}")
-    print("| format | export wall s | export CPU s | baseline wall s | baseline CPU s | python-can writer alone "
-          "wall / CPU s | export MB | baseline MB |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"load average {load:.1f} at the end (1 min)")
+    print("| format | export wall s | export CPU s | CLI process wall / CPU s | baseline wall s | baseline CPU s "
+          "| python-can writer alone wall / CPU s | export MB | baseline MB |")
+    print("|---|---|---|---|---|---|---|---|---|")
+
+    def pair(wall, cpu):
+        return "-" if wall != wall else f"{wall:.2f} / {cpu:.2f}"
     for r in rows:
-        alone = "-" if r["writer_alone_s"] != r["writer_alone_s"] else \
-            f"{r['writer_alone_s']:.2f} / {r['writer_alone_cpu_s']:.2f}"
-        print(f"| {r['format']} | {r['export_s']:.2f} | {r['export_cpu_s']:.2f} | {r['baseline_s']:.2f} "
-              f"| {r['baseline_cpu_s']:.2f} | {alone} | {r['export_bytes'] / 1e6:.1f} | {r['baseline_bytes'] / 1e6:.1f} |")
+        print(f"| {r['format']} | {r['export_s']:.2f} | {r['export_cpu_s']:.2f} | {pair(r['cli_s'], r['cli_cpu_s'])} "
+              f"| {r['baseline_s']:.2f} | {r['baseline_cpu_s']:.2f} | {pair(r['writer_alone_s'], r['writer_alone_cpu_s'])} "
+              f"| {r['export_bytes'] / 1e6:.1f} | {r['baseline_bytes'] / 1e6:.1f} |")
     return 0
 
 

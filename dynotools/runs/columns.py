@@ -227,12 +227,14 @@ def _split(data: bytearray, lengths) -> list:
     """``data`` cut into one ``bytearray`` per frame of ``lengths`` (numpy array), in order."""
     import numpy as np
 
-    view = memoryview(data)
     if len(lengths) and (lengths == lengths[0]).all():
         size = int(lengths[0])
-        return list(map(bytearray, (view[i:i + size] for i in range(0, size * len(lengths), size))))
-    ends = np.cumsum(lengths, dtype=np.int64).tolist()
-    return list(map(bytearray, map(view.__getitem__, map(slice, [0, *ends[:-1]], ends))))
+        starts = range(0, size * len(lengths), size)
+        ends = range(size, size * len(lengths) + size, size)
+    else:
+        ends = np.cumsum(lengths, dtype=np.int64).tolist()
+        starts = [0, *ends[:-1]]
+    return list(map(data.__getitem__, map(slice, starts, ends)))   # slices of a bytearray: bytearrays
 
 
 def can_message(log_time_ns: int, message: dict):

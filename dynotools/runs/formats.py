@@ -16,6 +16,7 @@ Every function writes the file it is given (the callers write to a temporary fil
 
 from __future__ import annotations
 
+import collections
 import datetime
 import json
 
@@ -174,8 +175,7 @@ def write_can_log(columns, path) -> dict:
     Unix epoch."""
     writer = open_can_log(path)
     try:
-        for message in columns.can_messages():
-            writer.on_message_received(message)
+        collections.deque(map(writer.on_message_received, columns.can_messages()), maxlen=0)
     finally:
         writer.stop()
     return {"frames": columns.frame_count}

@@ -111,12 +111,13 @@ def _digit_run(block, at, most: int):
 
 
 def _number(block, start: int, width: int):
-    """The decimal numbers in columns ``start``..``start + width`` of ``block`` (digits checked by the
-    caller); None when one has a leading zero (not JSON)."""
+    """(the decimal numbers in columns ``start``..``start + width`` of ``block``, per row: they are all
+    digits without a leading zero, as JSON writes a number)."""
     digits = block[:, start:start + width].astype(np.int64) - ord("0")
-    if width > 1 and (digits[:, 0] == 0).any():
-        return None
-    return digits @ (10 ** np.arange(width - 1, -1, -1, dtype=np.int64))
+    ok = ((digits >= 0) & (digits <= 9)).all(axis=1)
+    if width > 1:
+        ok &= digits[:, 0] != 0
+    return digits @ (10 ** np.arange(width - 1, -1, -1, dtype=np.int64)), ok
 
 
 @functools.lru_cache(maxsize=64)
@@ -132,36 +133,55 @@ def _template(id_digits: int, extended_width: int, dlc_digits: int, data_chars: 
     return np.frombuffer(bytes(text), dtype=np.uint8), np.array(mask)
 
 
-def parse_frame_texts(texts):
-    """Parse the frame texts ``texts`` (bytes) written in the recorder's layout. Returns ``(parsed, ids,
-    flags, lengths, data)``: ``parsed`` a bool array (False: the text is not in that layout, left to a
-    JSON parser), and for the parsed texts (in the order given) their ids, flags, data lengths and a
-    rows x 64 array of their data bytes (zero after each length)."""
-    n = len(texts)
+def parse_frame_texts(raw, starts, sizes):
+    """Parse the frame texts of ``sizes`` bytes at ``starts`` in ``raw`` (a uint8 array) written in the
+    recorder's layout. Returns ``(parsed, ids, flags, lengths, data)``: ``parsed`` a bool array (False:
+    the text is not in that layout, left to a JSON parser), and for the parsed texts (in the order given)
+    their ids, flags, data lengths and a rows x 64 array of their data bytes (zero after each length).
+
+    The texts of one length are copied out as the rows of one array (rows of a sliding window view of
+    ``raw``: a copy per row, not per byte)."""
+    n = len(starts)
     parsed = np.zeros(n, dtype=bool)
     ids = np.zeros(n, dtype=np.uint32)
     flags = np.zeros(n, dtype=np.uint8)
     lengths = np.zeros(n, dtype=np.uint8)
     data = np.zeros((n, _MAX_DATA_BYTES), dtype=np.uint8)
-    sizes = np.fromiter(map(len, texts), dtype=np.int64, count=n)
     groups = [int(sizes[0])] if n and (sizes == sizes[0]).all() else np.unique(sizes).tolist()
     outputs = (parsed, ids, flags, lengths, data)
     for size in groups:
-        if size < _SHORTEST:
+        if size < _SHORTEST or size > raw.size:
             continue
-        if len(groups) == 1:
-            rows, joined = np.arange(n), b"".join(texts)
-        else:
-            rows = np.flatnonzero(sizes == size)
-            joined = b"".join([texts[i] for i in rows.tolist()])
-        _parse_size(np.frombuffer(joined, dtype=np.uint8).reshape(len(rows), size), rows, outputs)
+        rows = np.arange(n) if len(groups) == 1 else np.flatnonzero(sizes == size)
+        block = np.lib.stride_tricks.sliding_window_view(raw, size)[starts[rows]]
+        _parse_size(block, rows, outputs)
     return outputs
 
 
 def _parse_size(block, rows, outputs) -> None:
-    """Parse the texts of one length (``block``: rows x length, positions ``rows`` of the outputs)."""
+    """Parse the texts of one length (``block``: rows x length, positions ``rows`` of the outputs): all
+    of them in the layout of the first (a run's frames mostly share one), the rest by their own."""
+    first = _layouts(block[:1])
+    if first[0].all():
+        _parse_layout(block, rows, tuple(int(w[0]) for w in first[1:]), outputs)
+        left = ~outputs[0][rows]
+        if not left.any():
+            return
+        block, rows = block[left], rows[left]
+    usable, id_digits, extended_width, dlc_digits = _layouts(block)
+    # one number per layout: the widths of id, extended flag and dlc are below 16
+    layout = ((id_digits * 16 + extended_width) * 16 + dlc_digits)[usable]
+    for kind in np.unique(layout).tolist():
+        which = usable.copy()
+        which[usable] = layout == kind
+        _parse_layout(block[which], rows[which], (kind >> 8, (kind >> 4) & 15, kind & 15), outputs)
+
+
+def _layouts(block):
+    """(usable, id digits, extended flag width, dlc digits) of each row of ``block`` (texts of one
+    length): where its pieces would be if it is in the recorder's layout."""
     size = block.shape[1]
-    id_digits = _digit_run(block, np.full(len(rows), _ID_AT), _MAX_ID_DIGITS)
+    id_digits = _digit_run(block, np.full(len(block), _ID_AT), _MAX_ID_DIGITS)
     extended_at = _ID_AT + id_digits + len(_PIECES[2])
     extended_width = _EXTENDED_WIDTH_OF[np.take_along_axis(block, extended_at[:, None], axis=1)[:, 0]]
     dlc_digits = _digit_run(block, np.minimum(extended_at + extended_width + len(_PIECES[3]), size - 3),
@@ -169,17 +189,7 @@ def _parse_size(block, rows, outputs) -> None:
     data_chars = size - _FIXED - id_digits - extended_width - dlc_digits
     usable = ((id_digits >= 1) & (id_digits <= _MAX_ID_DIGITS) & (extended_width > 0) & (dlc_digits >= 1)
               & (dlc_digits <= _MAX_DLC_DIGITS) & (data_chars >= 0) & (data_chars % 4 == 0))
-    # one number per layout: the widths of id, extended flag and dlc are below 16
-    layout = ((id_digits * 16 + extended_width) * 16 + dlc_digits)[usable]
-    if not layout.size:
-        return
-    kinds = [int(layout[0])] if (layout == layout[0]).all() else np.unique(layout).tolist()
-    for kind in kinds:
-        which = usable.copy()
-        if len(kinds) > 1:
-            which[usable] = layout == kind
-        widths = (kind >> 8, (kind >> 4) & 15, kind & 15)
-        _parse_layout(block if which.all() else block[which], rows[which], widths, outputs)
+    return usable, id_digits, extended_width, dlc_digits
 
 
 _EXTENDED_WIDTH_OF = np.zeros(256, dtype=np.int64)
@@ -188,7 +198,8 @@ for _code, _width in _EXTENDED_WIDTH.items():
 
 
 def _parse_layout(block, rows, layout, outputs) -> None:
-    """Parse the texts of one layout (``block``: rows x length, positions ``rows`` of the outputs)."""
+    """Parse the texts of one layout (``block``: rows x length, positions ``rows`` of the outputs); the
+    rows that do not match it stay unparsed."""
     parsed, ids, flags, lengths, data = outputs
     id_digits, extended_width, dlc_digits = layout
     data_chars = block.shape[1] - _FIXED - id_digits - extended_width - dlc_digits
@@ -197,14 +208,12 @@ def _parse_layout(block, rows, layout, outputs) -> None:
     rx = (direction[:, 0] == ord("r")) & (direction[:, 1] == ord("x"))
     tx = (direction[:, 0] == ord("t")) & (direction[:, 1] == ord("x"))
     good = (block[:, constant] == template[constant]).all(axis=1) & (rx | tx)
-    id_values = _number(block, _ID_AT, id_digits)
+    id_values, id_ok = _number(block, _ID_AT, id_digits)
     dlc_at = _ID_AT + id_digits + len(_PIECES[2]) + extended_width + len(_PIECES[3])
     data_at = dlc_at + dlc_digits + len(_PIECES[4])
-    if id_values is None or _number(block, dlc_at, dlc_digits) is None:
-        return          # left to the JSON parser, which names what is wrong
     chunk, pad, valid = decode_base64_block(block[:, data_at:data_at + data_chars])
     size = chunk.shape[1] - pad
-    good &= valid & (id_values < 2 ** 32) & (size <= _MAX_DATA_BYTES)
+    good &= id_ok & _number(block, dlc_at, dlc_digits)[1] & valid & (id_values < 2 ** 32) & (size <= _MAX_DATA_BYTES)
     rows, chunk, size = rows[good], chunk[good], size[good]
     parsed[rows] = True
     ids[rows] = id_values[good]

@@ -269,28 +269,27 @@ class _Reading:
                 continue
             mine = channel_ids == channel_id
             at = offset[mine]
-            starts = (at + _MESSAGE_START).tolist()
-            ends = (at + _RECORD_HEADER.size + length[mine]).tolist()
+            starts = at + _MESSAGE_START
+            sizes = length[mine] - (_MESSAGE_START - _RECORD_HEADER.size)
             times = _u64_at(framed.data, at + _LOG_TIME_AT).astype(np.int64)
-            big = framed.data
-            datas = [big[a:b] for a, b in zip(starts, ends)]
             if self.frame_arrays and channel.topic == FRAMES_TOPIC:
-                self.sink(channel.topic, times, self.decode_frames(channel, times, datas))
+                self.sink(channel.topic, times, self.decode_frames(channel, framed, times, starts, sizes))
                 continue
             time_list = times.tolist()
+            datas = _slices(framed.data, starts, sizes)
             self.sink(channel.topic, time_list, _decode_messages(self.run, channel, time_list, datas))
 
-    def decode_frames(self, channel, times, datas):
+    def decode_frames(self, channel, framed, times, starts, sizes):
         """The :class:`~dynotools.runs.frametext.FrameArrays` of ``/can/frames`` texts: the recorder's
         layout parsed with numpy, the others as JSON."""
         import numpy as np
 
         from .frametext import frame_arrays, parse_frame_texts
 
-        parsed = parse_frame_texts(datas)
-        left = np.flatnonzero(~parsed[0]).tolist()
-        fallback = (_decode_messages(self.run, channel, [times[i] for i in left], [datas[i] for i in left])
-                    if left else [])
+        parsed = parse_frame_texts(framed.raw, starts, sizes)
+        left = np.flatnonzero(~parsed[0])
+        fallback = (_decode_messages(self.run, channel, times[left].tolist(),
+                                     _slices(framed.data, starts[left], sizes[left])) if left.size else [])
         return frame_arrays(times, *parsed, fallback)
 
     def deliver(self, batch) -> None:
@@ -365,6 +364,11 @@ def _frame_batch(batch) -> _Framed:
     last[:-1] = ~same
     chunk_ok[chunk[last][ends[last] != (bases + sizes)[chunk[last]]]] = False
     return _Framed(data, raw, offset, length, chunk, channel, chunk_ok)
+
+
+def _slices(data: bytes, starts, sizes) -> list:
+    """The bytes of ``sizes`` at ``starts`` (numpy arrays) in ``data``."""
+    return list(map(data.__getitem__, map(slice, starts.tolist(), (starts + sizes).tolist())))
 
 
 def _u64_at(data: bytes, offsets):
