@@ -140,13 +140,14 @@ def write_csv(columns, path) -> dict:
         t, values = _sorted_topic(columns, topic, start_ns)
         places = [i for i, c in enumerate(CHANNELS) if c.topic == topic]   # contiguous
         before, after = places[0], len(CHANNELS) - places[-1] - 1
-        template = "%.9f" + "," * (before + 1) + ",".join(["%.10g"] * len(values)) + "," * after + "\n"
-        rows = zip(t.tolist(), *(v.tolist() for v in values.values()))
-        blocks.append([template % row for row in rows])
+        template = "%.9f" + "," * (before + 1) + ",".join(["%.10g"] * len(values)) + "," * after
+        # one formatting of the whole topic (the rows' template repeated), then cut into its rows
+        flat = np.column_stack([t, *values.values()]).ravel().tolist()
+        blocks.append(("\n".join([template] * len(t)) % tuple(flat)).split("\n") if len(t) else [])
         times.append(t)
     lines = [line for block in blocks for line in block]
-    order = np.argsort(np.concatenate(times), kind="stable") if lines else []
-    text = header + "\n" + "".join(lines[i] for i in order)
+    order = np.argsort(np.concatenate(times), kind="stable").tolist() if lines else []
+    text = "\n".join([header, *map(lines.__getitem__, order)]) + "\n"
     with open(path, "w", encoding="utf-8", newline="\n") as handle:
         handle.write(text.replace("nan", ""))
     return {"rows": len(lines), **{GROUP_NAMES[topic]: len(t) for topic, t in zip(CHANNEL_TOPICS, times)}}
