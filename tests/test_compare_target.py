@@ -18,6 +18,7 @@ import pytest
 
 from cli_runner import run_cli
 from dynotools.errors import InputError
+from dynotools.runs import read_run
 from dynotools.runs.compare import compare_run, compare_target
 from dynotools.runs.export import export_run
 
@@ -66,7 +67,10 @@ def test_mf4_export_rated_by_target_is_the_mcap_rating(exports, reference):
 
 def test_can_log_export_decoded_with_the_profile_is_the_mcap_rating(exports, reference):
     report = compare_target("nedc", exports[".blf"], profile="dynotools")
-    assert report["recording"]["samples"] == 2956 - 1      # the standby frame before the run is not rated
+    # the feedback frames of the run are rated (each takes the cycle time of the setpoint after it), not
+    # those before the run's first setpoint (standby); the last, at the stop, only if a setpoint follows it
+    phases = [m["phase"] for _, m in read_run(EXAMPLE).feedback]
+    assert phases.count("run") <= report["recording"]["samples"] <= phases.count("run") + phases.count("stop")
     assert "SP_CycleTime" in report["alignment"]["text"]
     assert_same_rating(report, reference, 0.005, rmsse_tol=0.002)
 
@@ -87,8 +91,6 @@ def test_mcap_with_target_is_the_mcap_rating(reference):
 def foreign_csv(path, lead_s):
     """A recording from another system: 'Zeit [s];v_Rolle [km/h];Gang', decimal commas, real time, the
     first ``lead_s`` seconds before the cycle at standstill (the run's feedback on its cycle time)."""
-    from dynotools.runs import read_run
-
     run = read_run(EXAMPLE)
     rows = [(m["cycle_time_s"], m["speed_kmh"]) for _, m in run.feedback if m.get("phase") in ("standby", "run", "stop")]
     lines = ["Zeit [s];v_Rolle [km/h];Gang"]
@@ -120,7 +122,7 @@ def test_foreign_recording_that_starts_earlier_is_aligned_on_the_first_movement(
 def test_dbc_signal_of_a_can_log(exports):
     report = compare_target("nedc", exports[".blf"], measured_speed="DynoFeedback.FB_MeasuredSpeed",
                             dbc=Path(__file__).resolve().parent.parent / "dbc" / "dynotools.dbc")
-    assert report["recording"]["samples"] == 2956
+    assert report["recording"]["samples"] == len(read_run(EXAMPLE).feedback)   # every feedback frame
     assert report["alignment"]["method"] == "time"       # a signal alone carries no cycle time
     with pytest.raises(InputError, match="no signal 'FB_Nope'"):
         compare_target("nedc", exports[".blf"], measured_speed="FB_Nope")

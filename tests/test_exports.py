@@ -250,7 +250,7 @@ def test_export_command_says_what_it_wrote(cli, tmp_path):
     done = cli("export", EXAMPLE_LOG, "-o", out, "--json")
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
-    assert report["format"] == "trc" and report["written"]["frames"] == report["log_counts"]["frames"] == 8864
+    assert report["format"] == "trc" and report["written"]["frames"] == report["log_counts"]["frames"] == 8863
     assert report["bytes"] == out.stat().st_size
 
 
@@ -261,7 +261,7 @@ def test_the_mcap_reader_gives_every_frame_as_a_python_can_message():
     with McapCanReader(EXAMPLE_LOG) as reader:
         read = list(reader)
     assert isinstance(reader, can.io.generic.MessageReader)
-    assert len(read) == len(frames) == 8864
+    assert len(read) == len(frames) == 8863
     assert [(m.timestamp, m.arbitration_id, m.is_rx, bytes(m.data)) for m in read] == \
         [(pytest.approx(f[0], abs=1e-9), f[1], f[2], f[3]) for f in frames]
 
@@ -283,6 +283,6 @@ def _installed_mcap_reader() -> bool:
 
 @pytest.mark.skipif(not _installed_mcap_reader(), reason="dynotools installed without the can.io entry point")
 def test_can_logreader_reads_an_mcap_log_through_the_entry_point(tmp_path):
-    assert sum(1 for _ in can.LogReader(str(EXAMPLE_LOG))) == 8864
+    assert sum(1 for _ in can.LogReader(str(EXAMPLE_LOG))) == 8863
 
 

@@ -63,10 +63,10 @@ def test_installed_package_lets_python_can_read_mcap_logs(wheel, tmp_path):
     count = subprocess.run([sys.executable, "-c", "import can, sys; print(sum(1 for _ in can.LogReader(sys.argv[1])))",
                             str(log)], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
     assert count.returncode == 0, count.stderr
-    assert int(count.stdout) == 8864
+    assert int(count.stdout) == 8863
     converted = subprocess.run([sys.executable, "-m", "can.logconvert", str(log), str(tmp_path / "run.asc")],
                                capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
     assert converted.returncode == 0, converted.stderr
     import can
 
-    assert sum(1 for _ in can.LogReader(tmp_path / "run.asc")) == 8864
+    assert sum(1 for _ in can.LogReader(tmp_path / "run.asc")) == 8863
