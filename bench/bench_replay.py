@@ -85,7 +85,8 @@ def run_case(interface, channel, rate_hz, duration_s, log_dir):
     try:
         # a looser watchdog than the default 0.2 s: a stall of this shared machine must not end the measurement
         result = replay_cycle(buses[1], protocol, cycle, ReplayOptions(rate_hz=rate_hz, feedback_timeout_s=1.0),
-                              log_path=Path(log_dir) / f"bench_{rate_hz:g}.mcap", vehicle_name="paper")
+                              log_path=Path(tempfile.mkdtemp(dir=log_dir)) / f"bench_{rate_hz:g}.mcap",
+                              vehicle_name="paper")   # a fresh folder a run: a log is never replaced
     finally:
         sim.stop()
         thread.join(5)
