@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dynotools.can import DynoSim, ReplayOptions, load_profile, open_bus
+from dynotools.can import DynoSim, ReplayOptions, SupervisionLimits, load_profile, open_bus
 from dynotools.can.session import make_fmu_model, replay_cycle
 from dynotools.cycle import Cycle
 from dynotools.vehicle import load_vehicle
@@ -83,8 +83,12 @@ def run_case(interface, channel, rate_hz, duration_s, log_dir):
     thread.start()
     sim.ready.wait(5)
     try:
-        # a looser watchdog than the default 0.2 s: a stall of this shared machine must not end the measurement
-        result = replay_cycle(buses[1], protocol, cycle, ReplayOptions(rate_hz=rate_hz, feedback_timeout_s=1.0),
+        # a looser watchdog than the default 0.2 s: a stall of this shared machine must not end the measurement;
+        # and no speed-error abort: at 1 kHz the simulated dyno shares this process (and its GIL) with the
+        # replay and lags behind, and its tracking is not what is measured here
+        options = ReplayOptions(rate_hz=rate_hz, feedback_timeout_s=1.0,
+                                supervision=SupervisionLimits(speed_error_kmh=1000.0))
+        result = replay_cycle(buses[1], protocol, cycle, options,
                               log_path=Path(tempfile.mkdtemp(dir=log_dir)) / f"bench_{rate_hz:g}.mcap",
                               vehicle_name="paper")   # a fresh folder a run: a log is never replaced
     finally:

@@ -609,7 +609,7 @@ def load_cycle(spec, resample_dt_s: float | None = None, columns=None) -> Cycle:
         return resample(spec, resample_dt_s) if resample_dt_s else spec
     text_spec = str(spec)
     path = Path(text_spec)
-    from .procedures.sequence import is_procedure_spec
+    from .resources import is_procedure_spec
 
     if is_procedure_spec(text_spec):
         raise InputError(f"{text_spec}: a test procedure (TOML: cycles and soaks in order), not a cycle; "

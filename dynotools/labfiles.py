@@ -32,7 +32,6 @@ import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from xml.etree import ElementTree
 
 import numpy as np
 
@@ -427,6 +426,8 @@ _CELL_RE = re.compile(r"([A-Z]+)(\d+)")
 def read_xlsx(path, sheet_name: str | None = None) -> Sheet:
     """The :class:`Sheet` of a workbook's first sheet (or ``sheet_name``): the first non-empty row is the
     header, a row of units only may follow."""
+    from xml.etree import ElementTree
+
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as book:
@@ -458,6 +459,8 @@ def _read_part(book, part: str, path) -> bytes:
 
 def _sheet_part(book, path, wanted):
     """(sheet name, the zip member of its XML) of ``wanted`` (None: the first sheet)."""
+    from xml.etree import ElementTree
+
     try:
         workbook = ElementTree.fromstring(_read_part(book, "xl/workbook.xml", path))
         rels = ElementTree.fromstring(_read_part(book, "xl/_rels/workbook.xml.rels", path))
@@ -481,6 +484,8 @@ def _sheet_part(book, path, wanted):
 
 
 def _shared_strings(book, path) -> list:
+    from xml.etree import ElementTree
+
     if "xl/sharedStrings.xml" not in book.namelist():
         return []
     root = ElementTree.fromstring(_read_part(book, "xl/sharedStrings.xml", path))
@@ -496,6 +501,8 @@ def _column_index(letters: str) -> int:
 
 def _sheet_rows(book, part, strings, path):
     """(row number, cells as text) of each row of a sheet part."""
+    from xml.etree import ElementTree
+
     try:
         handle = book.open(part)
     except KeyError:

@@ -74,3 +74,11 @@ def named_file(spec, folder: Path, what: str, suffix: str = ".toml") -> Path:
     names = shipped_names(folder, suffix)
     kind = what.split()[0]   # "built-in" or "shipped"
     raise InputError(f"{text_spec}: no such file and not a {what} ({kind}: {', '.join(names)})")
+
+
+def is_procedure_spec(spec) -> bool:
+    """Whether ``spec`` names a test procedure: a ``.toml`` path, or a shipped procedure's name."""
+    path = Path(str(spec))
+    if path.suffix.lower() == ".toml":
+        return True
+    return path.suffix == "" and not path.exists() and (procedures_dir() / f"{path}.toml").is_file()

@@ -324,7 +324,8 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     from ..can.replay import ReplayState, StopRequest
     from ..can.session import check_cycle_fits, replay_cycle
     from ..cycle import load_cycle
-    from ..procedures.sequence import is_procedure_spec, load_procedure
+    from ..procedures.sequence import load_procedure
+    from ..resources import is_procedure_spec
     from ..vehicle import load_vehicle
 
     for name, value in (("--speedup", speedup), ("--feedback-timeout-s", feedback_timeout_s),

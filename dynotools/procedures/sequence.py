@@ -179,14 +179,6 @@ def builtin_procedure_names() -> list[str]:
     return shipped_names(procedures_dir())
 
 
-def is_procedure_spec(spec) -> bool:
-    """Whether ``spec`` names a procedure: a ``.toml`` path, or a shipped procedure's name."""
-    text = str(spec)
-    if Path(text).suffix.lower() == ".toml":
-        return True
-    return Path(text).suffix == "" and not Path(text).exists() and (procedures_dir() / f"{text}.toml").is_file()
-
-
 def load_procedure(spec) -> Procedure:
     """Load and validate a procedure from a TOML path or a shipped name (``ftp75_lab``, ``wltp_class3b``).
 
