@@ -87,12 +87,18 @@ def bench_python(cycle, kwargs, runs):
 
 
 def bench_cli(args, runs, tmp):
+    """Median wall time of whole ``dynotools transform`` processes, with the bytecode compiled beforehand
+    (as ``pip install`` leaves it: one untimed run fills a cache of its own, whatever PYTHONDONTWRITEBYTECODE
+    says)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
     times = []
-    for _ in range(runs):
+    for k in range(runs + 1):
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-m", "dynotools", "transform", *args, "-o", str(tmp / "out.csv"),
-                               "--quiet"], capture_output=True, text=True)
-        times.append(time.perf_counter() - t0)
+                               "--quiet"], capture_output=True, text=True, env=env)
+        if k > 0:
+            times.append(time.perf_counter() - t0)
         if proc.returncode != 0:
             raise SystemExit(f"CLI failed: {proc.stderr}")
     return statistics.median(times)
