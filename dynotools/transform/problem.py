@@ -231,47 +231,8 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
     t = cycle.time_s
     original = compute_measures(cycle, vehicle)
     v_orig = cycle.speed_mps
-    v_start = v_orig.copy()
-    inserted = np.zeros(n, dtype=bool)
-    kept = np.zeros(n, dtype=bool)
-    insert_list = [_as_insert(item, cycle) for item in inserts]
-    for ins in insert_list:
-        seg = ins.segment
-        where = f"insert {ins.label or seg.name}"
-        if abs(seg.dt_s - dt) > 1e-6 * dt:
-            raise InputError(f"{where}: segment step {seg.dt_s:g} s differs from the cycle's {dt:g} s "
-                             "(resample the segment to the cycle's step)")
-        t_end = ins.t_s + (seg.n - 1) * dt
-        if ins.t_s < cycle.t0_s - 1e-9 or t_end > t[-1] + 1e-6 * dt:
-            raise InputError(f"{where}: the segment ({seg.n} samples, {ins.t_s:g}..{t_end:g} s) lies outside "
-                             f"the cycle ({t[0]:g}..{t[-1]:g} s)")
-        try:
-            k0 = cycle.index_of_time(ins.t_s)
-        except InputError as err:
-            raise InputError(f"{where}: {err}") from None
-        span = slice(k0, k0 + seg.n)
-        if inserted[span].any():
-            raise InputError(f"{where}: overlaps another inserted segment")
-        inserted[span] = True
-        v_start[span] = seg.speed_mps
-    keep_windows = []
-    for item in keep:
-        try:
-            t0, t1 = (float(x) for x in item)
-        except (TypeError, ValueError):
-            raise InputError(f"keep window {item!r}: expected (t0_s, t1_s)") from None
-        t0, t1 = _finite_time(t0, "keep window start"), _finite_time(t1, "keep window end")
-        if not t1 >= t0:
-            raise InputError(f"keep window {t0:g}:{t1:g}: the end must not lie before the start")
-        if t0 < t[0] - 1e-9 or t1 > t[-1] + 1e-9:
-            raise InputError(f"keep window {t0:g}:{t1:g} s lies outside the cycle ({t[0]:g}..{t[-1]:g} s)")
-        window = (t >= t0 - 1e-9 * max(1.0, abs(t0))) & (t <= t1 + 1e-9 * max(1.0, abs(t1)))
-        if not window.any():
-            raise InputError(f"keep window {t0:g}:{t1:g} s holds no sample")
-        if (window & inserted).any():
-            raise InputError(f"keep window {t0:g}:{t1:g} s overlaps an inserted segment")
-        kept |= window
-        keep_windows.append((t0, t1))
+    v_start, inserted, insert_list = _place_inserts(cycle, inserts)
+    kept, keep_windows = _keep_windows(cycle, keep, inserted)
 
     # the original's modes everywhere, an inserted segment's own modes inside it; on the cycle's grade,
     # which stays attached to time (docs/method.md, "Grade in the transformation")
@@ -286,6 +247,47 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
     if not (target_modes[~fixed] != IDLE).any():
         raise InputError("no moving sample is free to change")
 
+    warnings, both_fixed = _check_fixed_samples(cycle, vehicle, v_start, fixed, decel_max_mps2, v_max_mps)
+
+    targets = _targets(cycle, vehicle, original, like, alpha, beta, gamma, p_avg_w, e_recup_j, p_max_w,
+                       v_start, both_fixed, v_max_mps)
+
+    moving = target_modes != IDLE
+    lower = np.where(moving, np.minimum(MIN_MOVING_SPEED_MPS, 0.5 * v_start), 0.0)
+    upper = np.full(n, np.inf if v_max_mps is None else v_max_mps)
+    upper[idle] = 0.0
+    lower[fixed] = v_start[fixed]
+    upper[fixed] = v_start[fixed]
+    crossed = lower > upper
+    if crossed.any():  # a bound the solver would refuse as ill-posed: say which sample and why
+        k = int(np.flatnonzero(crossed)[0])
+        raise InputError(f"the maximum speed {upper[k] * KMH_PER_MPS:g} km/h is below the {lower[k] * KMH_PER_MPS:g} "
+                         f"km/h a moving sample keeps (t = {t[k]:g} s)")
+    distance_target = distance_target_m(cycle, upper, distance_m, keep_distance)
+    if distance_target is not None:
+        targets["distance_m"] = distance_target
+
+    # RDE trip dynamics: each free sample keeps its speed bin (bounds tightened in place), rows in the model
+    rde_plan = None if rde is None else plan_rde(rde, cycle, v_start, fixed, lower, upper)
+
+    guess, ref = _start_traces(start, reference, v_start, fixed, lower, upper)
+
+    drivable_bounds = drivable_limits(vehicle, drivable, drivable_margin)
+    check_fixed_intervals(cycle, vehicle, drivable_bounds, v_start, fixed)
+    return Problem(
+        cycle=cycle, vehicle=vehicle, original=original, v_start=v_start, v_reference=np.asarray(ref, float),
+        v_guess=guess, target_modes=target_modes, fixed=fixed, inserted=inserted, kept=kept,
+        lower_mps=lower, upper_mps=upper, targets=targets, inserts=insert_list, keep_windows=keep_windows,
+        decel_max_mps2=decel_max_mps2, v_max_mps=v_max_mps, objective=objective,
+        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings, rde=rde_plan,
+        drivable=drivable_bounds)
+
+
+def _check_fixed_samples(cycle: Cycle, vehicle: Vehicle, v_start, fixed, decel_max_mps2, v_max_mps):
+    """Refuse fixed samples (idle, kept, inserted) that break a_max, the deceleration or the speed bound
+    between themselves; warn where the original breaks a_max. Returns (warnings, mask of intervals
+    between two fixed samples)."""
+    dt, t, v_orig = cycle.dt_s, cycle.time_s, cycle.speed_mps
     warnings = []
     excess = accel_excess_mps2(v_start, dt, vehicle)
     both_fixed = fixed[1:] & fixed[:-1]
@@ -312,8 +314,14 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         k = int(np.flatnonzero(fixed & (v_start > v_max_mps))[0])
         raise InputError(f"the fixed sample at {t[k]:g} s ({v_start[k] * KMH_PER_MPS:.4g} km/h) is above the "
                          f"maximum speed {v_max_mps * KMH_PER_MPS:g} km/h")
+    return warnings, both_fixed
 
-    # targets: alpha, beta, gamma from `like`, from the options, else the original's
+
+def _targets(cycle: Cycle, vehicle: Vehicle, original, like, alpha, beta, gamma, p_avg_w, e_recup_j, p_max_w,
+             v_start, both_fixed, v_max_mps) -> dict:
+    """The measure targets: alpha, beta, gamma from the options, else from ``like``, else the original's;
+    P_avg, E_recup and the P_max bound where given (P_max checked on the fixed intervals)."""
+    dt, t = cycle.dt_s, cycle.time_s
     if like is not None:
         from ..cycle import load_cycle
 
@@ -342,24 +350,68 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
             k = int(np.flatnonzero(bad)[0])
             raise TransformError(f"requirement P_max <= {p_max_w / 1000:g} kW cannot be met: the fixed samples at "
                                  f"{t[k]:g}-{t[k + 1]:g} s need {power[k] / 1000:.4g} kW")
+    return targets
 
-    moving = target_modes != IDLE
-    lower = np.where(moving, np.minimum(MIN_MOVING_SPEED_MPS, 0.5 * v_start), 0.0)
-    upper = np.full(n, np.inf if v_max_mps is None else v_max_mps)
-    upper[idle] = 0.0
-    lower[fixed] = v_start[fixed]
-    upper[fixed] = v_start[fixed]
-    crossed = lower > upper
-    if crossed.any():  # a bound the solver would refuse as ill-posed: say which sample and why
-        k = int(np.flatnonzero(crossed)[0])
-        raise InputError(f"the maximum speed {upper[k] * KMH_PER_MPS:g} km/h is below the {lower[k] * KMH_PER_MPS:g} "
-                         f"km/h a moving sample keeps (t = {t[k]:g} s)")
-    distance_target = distance_target_m(cycle, upper, distance_m, keep_distance)
-    if distance_target is not None:
-        targets["distance_m"] = distance_target
 
-    # RDE trip dynamics: each free sample keeps its speed bin (bounds tightened in place), rows in the model
-    rde_plan = None if rde is None else plan_rde(rde, cycle, v_start, fixed, lower, upper)
+def _place_inserts(cycle: Cycle, inserts):
+    """The start trace with the inserted segments in place: (v_start, mask of inserted samples, the
+    :class:`Insert` list); a segment must have the cycle's step, lie inside it and overlap no other."""
+    dt, n, t = cycle.dt_s, cycle.n, cycle.time_s
+    v_start = cycle.speed_mps.copy()
+    inserted = np.zeros(n, dtype=bool)
+    insert_list = [_as_insert(item, cycle) for item in inserts]
+    for ins in insert_list:
+        seg = ins.segment
+        where = f"insert {ins.label or seg.name}"
+        if abs(seg.dt_s - dt) > 1e-6 * dt:
+            raise InputError(f"{where}: segment step {seg.dt_s:g} s differs from the cycle's {dt:g} s "
+                             "(resample the segment to the cycle's step)")
+        t_end = ins.t_s + (seg.n - 1) * dt
+        if ins.t_s < cycle.t0_s - 1e-9 or t_end > t[-1] + 1e-6 * dt:
+            raise InputError(f"{where}: the segment ({seg.n} samples, {ins.t_s:g}..{t_end:g} s) lies outside "
+                             f"the cycle ({t[0]:g}..{t[-1]:g} s)")
+        try:
+            k0 = cycle.index_of_time(ins.t_s)
+        except InputError as err:
+            raise InputError(f"{where}: {err}") from None
+        span = slice(k0, k0 + seg.n)
+        if inserted[span].any():
+            raise InputError(f"{where}: overlaps another inserted segment")
+        inserted[span] = True
+        v_start[span] = seg.speed_mps
+    return v_start, inserted, insert_list
+
+
+def _keep_windows(cycle: Cycle, keep, inserted):
+    """The samples the keep windows hold at the original's speeds, and the windows as (t0_s, t1_s)."""
+    t = cycle.time_s
+    kept = np.zeros(cycle.n, dtype=bool)
+    keep_windows = []
+    for item in keep:
+        try:
+            t0, t1 = (float(x) for x in item)
+        except (TypeError, ValueError):
+            raise InputError(f"keep window {item!r}: expected (t0_s, t1_s)") from None
+        t0, t1 = _finite_time(t0, "keep window start"), _finite_time(t1, "keep window end")
+        if not t1 >= t0:
+            raise InputError(f"keep window {t0:g}:{t1:g}: the end must not lie before the start")
+        if t0 < t[0] - 1e-9 or t1 > t[-1] + 1e-9:
+            raise InputError(f"keep window {t0:g}:{t1:g} s lies outside the cycle ({t[0]:g}..{t[-1]:g} s)")
+        window = (t >= t0 - 1e-9 * max(1.0, abs(t0))) & (t <= t1 + 1e-9 * max(1.0, abs(t1)))
+        if not window.any():
+            raise InputError(f"keep window {t0:g}:{t1:g} s holds no sample")
+        if (window & inserted).any():
+            raise InputError(f"keep window {t0:g}:{t1:g} s overlaps an inserted segment")
+        kept |= window
+        keep_windows.append((t0, t1))
+    return kept, keep_windows
+
+
+def _start_traces(start, reference, v_start, fixed, lower, upper):
+    """The solver's start trace (``start``, else the start cycle, clipped to the bounds, fixed samples
+    fixed) and the proximity term's reference (``reference``, else the start trace as given, else the start
+    cycle); a given trace must have the cycle's samples and be finite."""
+    n = v_start.size
 
     def _trace(value, what):
         if value is None:
@@ -378,16 +430,7 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
     if guess is None:
         guess = v_start
     guess = np.clip(np.where(fixed, v_start, guess), lower, upper)
-
-    drivable_bounds = drivable_limits(vehicle, drivable, drivable_margin)
-    check_fixed_intervals(cycle, vehicle, drivable_bounds, v_start, fixed)
-    return Problem(
-        cycle=cycle, vehicle=vehicle, original=original, v_start=v_start, v_reference=np.asarray(ref, float),
-        v_guess=guess, target_modes=target_modes, fixed=fixed, inserted=inserted, kept=kept,
-        lower_mps=lower, upper_mps=upper, targets=targets, inserts=insert_list, keep_windows=keep_windows,
-        decel_max_mps2=decel_max_mps2, v_max_mps=v_max_mps, objective=objective,
-        proximity_weight=proximity_weight, mode_margin_mps=float(mode_margin_mps), warnings=warnings, rde=rde_plan,
-        drivable=drivable_bounds)
+    return guess, ref
 
 
 def _check_road_load(vehicle: Vehicle) -> None:
