@@ -301,14 +301,12 @@ def compute_distance_m(cycle: Cycle) -> float:
     return float(np.sum(0.5 * (v[1:] + v[:-1]))) * cycle.dt_s
 
 
-def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, like_name):
-    cycle, vehicle = problem.cycle, problem.vehicle
-    dt = cycle.dt_s
-    t = cycle.time_s
-    modes = operating_modes(written.speed_mps, dt, vehicle, grade=written.grade if written.has_grade else 0.0)
-    achieved = compute_measures(written, vehicle)
-    at_solution = compute_measures(unrounded, vehicle, modes=problem.target_modes)
-    targets = problem.targets
+def _checks(problem: Problem, written: Cycle, modes, achieved):
+    """Every check of the written cycle against the problem: measures on target, modes kept, coast samples on
+    their boundary, a_max, deceleration, idle and fixed samples, speed bounds, drivable and RDE rows. Returns
+    (checks, deviations in %, the report's RDE sections)."""
+    cycle, vehicle, targets = problem.cycle, problem.vehicle, problem.targets
+    dt, t = cycle.dt_s, cycle.time_s
     checks = {}
     deviations = {}
     for key in ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "distance_m"):
@@ -367,6 +365,20 @@ def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, 
     if problem.rde is not None:  # trip dynamics of the written file, by the code of `measures`
         rde_checks, rde_sections = problem.rde.report(written)
         checks.update(rde_checks)
+    return checks, deviations, rde_sections
+
+
+def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, like_name):
+    """The transformation's report: inputs, targets, measures, the checks of :func:`_checks`, solver figures."""
+    cycle, vehicle = problem.cycle, problem.vehicle
+    dt = cycle.dt_s
+    modes = operating_modes(written.speed_mps, dt, vehicle, grade=written.grade if written.has_grade else 0.0)
+    achieved = compute_measures(written, vehicle)
+    at_solution = compute_measures(unrounded, vehicle, modes=problem.target_modes)
+    targets = problem.targets
+    checks, deviations, rde_sections = _checks(problem, written, modes, achieved)
+    idle = problem.target_modes == IDLE
+    v_max = problem.v_max_mps
     ok = all(c["pass"] for c in checks.values())
 
     report = {
