@@ -318,7 +318,7 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     and the phases of each drive start and end as events on /procedure/events; `compare` rates each
     drive. A soak in run mode stop ends a `dyno-sim --once`.
     """
-    from ..can import ReplayOptions, SupervisionLimits, open_bus, ramp_down_on_signals
+    from ..can import open_bus, ramp_down_on_signals
     from ..runs.writers import writer_for
     from ..can.live import LiveView
     from ..can.replay import ReplayState, StopRequest
@@ -328,20 +328,9 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     from ..resources import is_procedure_spec
     from ..vehicle import load_vehicle
 
-    for name, value in (("--speedup", speedup), ("--feedback-timeout-s", feedback_timeout_s),
-                        ("--ramp-decel", ramp_decel_mps2), ("--connect-timeout-s", connect_timeout_s),
-                        ("--abort-speed-error-kmh", abort_speed_error_kmh), ("--abort-after-s", abort_after_s),
-                        ("--overspeed-margin-kmh", overspeed_margin_kmh)):
-        _positive(name, value)
-    if rate_hz is not None:
-        _positive("--rate-hz", rate_hz)
-    if not 0 < abort_reject_share <= 1:
-        raise InputError(f"--abort-reject-share must be > 0 and <= 1, got {abort_reject_share:g}")
-    _check_ramp_decel(ramp_decel_mps2)
-    if sender == "bcm" and bus["interface"] != "socketcan":
-        raise InputError(f"--sender bcm: needs --interface socketcan (the Linux kernel's broadcast manager), "
-                         f"got {bus['interface']}")
-    _warn_speedup(bus, speedup)
+    options = _replay_options(bus, rate_hz, speedup, feedback_timeout_s, ramp_decel_mps2, connect_timeout_s,
+                              abort_speed_error_kmh, abort_after_s, overspeed_margin_kmh, abort_reject_share,
+                              realtime, sender, band, look_ahead_s)
     procedure = load_procedure(cycle) if is_procedure_spec(cycle) else None
     target = procedure.drive_trace() if procedure is not None else load_cycle(cycle)
     if vehicle_spec:
@@ -352,12 +341,6 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
         writer_for(path)                      # an unknown suffix is refused before the bus is opened
         if Path(path).exists() and not overwrite:
             raise InputError(f"--log {path}: exists; pass --overwrite to replace it, or give a fresh name")
-    limits = SupervisionLimits(speed_error_kmh=abort_speed_error_kmh, speed_error_after_s=abort_after_s,
-                               overspeed_margin_kmh=overspeed_margin_kmh, reject_share=abort_reject_share)
-    options = ReplayOptions(rate_hz=rate_hz, speedup=speedup, feedback_timeout_s=feedback_timeout_s,
-                            ramp_decel_mps2=ramp_decel_mps2, connect_timeout_s=connect_timeout_s,
-                            realtime=realtime, supervision=limits, sender=sender, band=band,
-                            look_ahead_s=look_ahead_s)
     aid = driver_aid(target)   # serving before the bus opens: a port in use fails now
     can_bus = open_bus(**bus)
     state, stop = ReplayState(), StopRequest()
@@ -386,6 +369,35 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     _print_replay_result(result, log_path, as_json)
     if failure is not None:
         raise failure
+
+
+def _replay_options(bus, rate_hz, speedup, feedback_timeout_s, ramp_decel_mps2, connect_timeout_s,
+                    abort_speed_error_kmh, abort_after_s, overspeed_margin_kmh, abort_reject_share, realtime, sender,
+                    band, look_ahead_s):
+    """The replay's options from the command line's, each refused in one line naming its option."""
+    from ..can import ReplayOptions, SupervisionLimits
+
+    for name, value in (("--speedup", speedup), ("--feedback-timeout-s", feedback_timeout_s),
+                        ("--ramp-decel", ramp_decel_mps2), ("--connect-timeout-s", connect_timeout_s),
+                        ("--abort-speed-error-kmh", abort_speed_error_kmh), ("--abort-after-s", abort_after_s),
+                        ("--overspeed-margin-kmh", overspeed_margin_kmh)):
+        _positive(name, value)
+    if rate_hz is not None:
+        _positive("--rate-hz", rate_hz)
+    if not 0 < abort_reject_share <= 1:
+        raise InputError(f"--abort-reject-share must be > 0 and <= 1, got {abort_reject_share:g}")
+    _check_ramp_decel(ramp_decel_mps2)
+    if sender == "bcm" and bus["interface"] != "socketcan":
+        raise InputError(f"--sender bcm: needs --interface socketcan (the Linux kernel's broadcast manager), "
+                         f"got {bus['interface']}")
+    _warn_speedup(bus, speedup)
+    limits = SupervisionLimits(speed_error_kmh=abort_speed_error_kmh, speed_error_after_s=abort_after_s,
+                               overspeed_margin_kmh=overspeed_margin_kmh, reject_share=abort_reject_share)
+    options = ReplayOptions(rate_hz=rate_hz, speedup=speedup, feedback_timeout_s=feedback_timeout_s,
+                            ramp_decel_mps2=ramp_decel_mps2, connect_timeout_s=connect_timeout_s,
+                            realtime=realtime, supervision=limits, sender=sender, band=band,
+                            look_ahead_s=look_ahead_s)
+    return options
 
 
 def _check_ramp_decel(value):
