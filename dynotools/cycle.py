@@ -155,6 +155,11 @@ class Cycle:
         return self.dt_s * (self.n - 1)
 
     @property
+    def distance_m(self) -> float:
+        """Trapezoidal distance, m (:func:`cumulative_distance_m` at the last sample)."""
+        return float(cumulative_distance_m(self.speed_mps, self.dt_s)[-1])
+
+    @property
     def has_grade(self) -> bool:
         """True if the cycle carries a grade profile (even an all-zero one)."""
         return self.grade_profile is not None
@@ -332,13 +337,19 @@ def route_grade_at(distance_m, route_distance_m, route_grade):
     return np.asarray(route_grade, dtype=float)[np.clip(idx, 0, route_distance_m.size - 1)]
 
 
+def cumulative_distance_m(speed_mps, dt_s: float) -> np.ndarray:
+    """Trapezoidal distance from the first sample to each sample, m: ``s_k = sum_{j<=k} (v_{j-1} + v_j)/2
+    dt`` (the distance of ``measures``), s_0 = 0."""
+    v = np.asarray(speed_mps, dtype=float)
+    return np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s)))
+
+
 def with_route_grade(cycle: Cycle, route_distance_m, route_grade, name: str | None = None) -> Cycle:
     """``cycle`` driven along a route given as grade against distance: the speed profile stays against
     time, and the grade of each interval [k-1, k] is the route's grade at the interval's middle, the
     distance driven (s_{k-1} + s_k)/2 with s the trapezoidal distance from the start
     (:func:`route_grade_at`); sample 0 takes the grade at distance 0. ``route_grade`` is a fraction."""
-    v = cycle.speed_mps
-    s = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * cycle.dt_s)))
+    s = cumulative_distance_m(cycle.speed_mps, cycle.dt_s)
     at = np.concatenate(([0.0], 0.5 * (s[1:] + s[:-1])))
     grade = route_grade_at(at, route_distance_m, route_grade)
     return dataclasses.replace(cycle, name=name or cycle.name, grade_profile=grade)

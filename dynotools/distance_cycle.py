@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .cycle import (MAX_GRADE, MAX_SPEED_KMH, MIN_SAMPLES, SPEED_COLUMNS, Cycle, _fail, _number,
-                    _rows_with_errors, resampled_count)
+                    _rows_with_errors, cumulative_distance_m, resampled_count)
 from .physics import grade_from_percent
 from .units import KMH_PER_MPS
 
@@ -97,13 +97,6 @@ class DistanceProfile:
             arrival[i] = departure[i - 1] + drive[i - 1]
             departure[i] = arrival[i] + self.stop_s[i]
         return arrival, departure
-
-
-def cumulative_distance_m(speed_mps, dt_s: float) -> np.ndarray:
-    """Trapezoidal distance from the first sample to each sample, m: ``s_k = sum_{j<=k} (v_{j-1} + v_j)/2
-    dt`` (the distance of ``measures``), s_0 = 0."""
-    v = np.asarray(speed_mps, dtype=float)
-    return np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt_s)))
 
 
 def is_distance_based(text: str) -> bool:

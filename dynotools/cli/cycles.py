@@ -86,7 +86,7 @@ def cycles_command(as_json):
     for name in builtin_cycle_names():
         cycle = load_cycle(name)
         v = cycle.speed_mps
-        distance_m = float(0.5 * (v[1:] + v[:-1]).sum() * cycle.dt_s)
+        distance_m = cycle.distance_m
         records.append({
             "name": name, "samples": cycle.n, "dt_s": cycle.dt_s, "duration_s": cycle.duration_s,
             "distance_km": distance_m / 1000.0, "max_speed_kmh": float(v.max()) * KMH_PER_MPS,

@@ -19,7 +19,6 @@ from ..cycle import KMH_PER_MPS, Cycle
 from ..errors import InputError, TransformError
 from ..measures import IDLE, operating_modes
 from ..transform import transform
-from ..transform.core import compute_distance_m
 
 #: the family's requirements (issue: distance within 10 %, pairwise RMSSE >= 2 km/h)
 MAX_DISTANCE_CHANGE_PCT = 10.0
@@ -105,7 +104,7 @@ def make_variants(cycle: Cycle, vehicle, n: int, seed: int = 0, amplitude: float
         raise InputError(f"-n must be >= 1, got {n}")
     rng = np.random.default_rng(seed)
     modes = operating_modes(cycle.speed_mps, cycle.dt_s, vehicle)
-    distance = compute_distance_m(cycle)
+    distance = cycle.distance_m
     variants, reports = [], []
     attempts = 0
     while len(variants) < n:
@@ -121,7 +120,7 @@ def make_variants(cycle: Cycle, vehicle, n: int, seed: int = 0, amplitude: float
         for candidate, report in outcomes:
             if candidate is None or len(variants) >= n:
                 continue
-            change = abs(compute_distance_m(candidate) - distance) / distance * 100.0
+            change = abs(candidate.distance_m - distance) / distance * 100.0
             if change > MAX_DISTANCE_CHANGE_PCT:
                 continue
             if any(rmsse_kmh(candidate, other) < MIN_PAIRWISE_RMSSE_KMH for other in variants):

@@ -47,8 +47,6 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from ..cycle import MIN_SAMPLES, Cycle, concatenate, load_cycle, phase_label_fault, read_text_file
 from ..errors import InputError
 from ..resources import named_file, procedures_dir, shipped_names
@@ -101,7 +99,7 @@ class DriveStep:
     def as_dict(self) -> dict:
         return {"index": self.index, "kind": self.kind, "name": self.name, "cycle": self.source,
                 "phases": list(self.cycle_phases), "whole_cycle": not self.phases,
-                "duration_s": self.duration_s, "distance_m": _distance_m(self.cycle),
+                "duration_s": self.duration_s, "distance_m": self.cycle.distance_m,
                 "max_speed_kmh": float(self.cycle.speed_mps.max() * KMH_PER_MPS),
                 "first_sample": self.first_sample, "last_sample": self.last_sample,
                 "trace_start_s": self.trace_start_s, "trace_end_s": self.trace_end_s, "note": self.note}
@@ -165,11 +163,6 @@ class Procedure:
         return {"name": self.name, "source": self.source, "description": self.description, "rule": self.rule,
                 "duration_s": self.drive_s + self.soak_s, "drive_s": self.drive_s, "soak_s": self.soak_s,
                 "time_step_s": self._trace.dt_s, "steps": [s.as_dict() for s in self.steps]}
-
-
-def _distance_m(cycle: Cycle) -> float:
-    v = cycle.speed_mps
-    return float(np.sum(0.5 * (v[1:] + v[:-1])) * cycle.dt_s)
 
 
 # ------------------------------------------------------------------------------------------ files

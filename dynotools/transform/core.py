@@ -266,8 +266,7 @@ def similarity(original: Cycle, new: Cycle, modes) -> dict:
     change of each micro-trip's peak speed (micro-trips: runs of moving samples of ``modes``)."""
     v0, v1 = original.speed_mps, new.speed_mps
     diff_kmh = (v1 - v0) * KMH_PER_MPS
-    d0 = compute_distance_m(original)
-    d1 = compute_distance_m(new)
+    d0, d1 = original.distance_m, new.distance_m
     trips = []
     moving = np.asarray(modes) != IDLE
     for t_a, t_b in time_ranges(new.time_s, moving):
@@ -293,12 +292,6 @@ def _coast_offsets_mps(cycle: Cycle, vehicle, coast_mask) -> np.ndarray:
     v_prev = np.concatenate(([v[0]], v[:-1]))
     v_coast = coast_speed_mps(v_prev, cycle.dt_s, vehicle, cycle.grade if cycle.has_grade else 0.0)
     return (v - v_coast)[np.asarray(coast_mask, dtype=bool)]
-
-
-def compute_distance_m(cycle: Cycle) -> float:
-    """Trapezoidal distance, m (as in measures)."""
-    v = cycle.speed_mps
-    return float(np.sum(0.5 * (v[1:] + v[:-1]))) * cycle.dt_s
 
 
 def _checks(problem: Problem, written: Cycle, modes, achieved):
@@ -445,7 +438,7 @@ def grade_report(original: Cycle, new: Cycle) -> dict:
         "grade_min_pct": float(original.grade.min() * 100.0), "grade_max_pct": float(original.grade.max() * 100.0),
         "climb_original_m": climb_0, "climb_m": climb_1,
         "altitude_change_original_m": change_0, "altitude_change_m": change_1,
-        "distance_original_m": compute_distance_m(original), "distance_m": compute_distance_m(new),
+        "distance_original_m": original.distance_m, "distance_m": new.distance_m,
     }
 
 

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..cycle import Cycle
+from ..cycle import Cycle, cumulative_distance_m
 from ..errors import InputError, TransformError
 
 if TYPE_CHECKING:  # problem and model import this module
@@ -39,12 +39,6 @@ def trapezoid_weights(n: int) -> np.ndarray:
     return c
 
 
-def distance_m(speed_mps, dt_s: float) -> float:
-    """Trapezoidal distance of a speed trace, m (the distance of ``measures``)."""
-    v = np.asarray(speed_mps, dtype=float)
-    return float(dt_s * np.dot(trapezoid_weights(v.size), v))
-
-
 def distance_target_m(cycle: Cycle, upper_mps, distance_m_target=None, keep_distance=False):
     """The distance the transformed cycle must have, m, or None when it is free.
 
@@ -55,7 +49,7 @@ def distance_target_m(cycle: Cycle, upper_mps, distance_m_target=None, keep_dist
     if distance_m_target is not None and keep_distance:
         raise InputError("give a distance target or keep the source's distance, not both")
     if keep_distance:
-        target = distance_m(cycle.speed_mps, cycle.dt_s)
+        target = cycle.distance_m
     elif distance_m_target is None:
         return None
     else:
@@ -66,7 +60,7 @@ def distance_target_m(cycle: Cycle, upper_mps, distance_m_target=None, keep_dist
     low, high = DISTANCE_RANGE_M
     if not (math.isfinite(target) and low <= target <= high):
         raise InputError(f"distance target must be between {low:g} and {high:g} m, got {target:g} m")
-    reach = distance_m(np.where(np.isfinite(upper_mps), upper_mps, np.inf), cycle.dt_s)
+    reach = float(cumulative_distance_m(upper_mps, cycle.dt_s)[-1])
     if target > reach:
         raise TransformError(f"infeasible requirement: {requirement_label(target)} cannot be met: at the speed "
                              f"bounds the cycle covers at most {reach / 1000:.6g} km in {cycle.duration_s:g} s")
