@@ -102,10 +102,15 @@ def compare_command(log, target_spec, vehicle_spec, plot_path, profile_spec, dbc
                                                    profile=profile_spec, dbc=dbc_path)
     _plot(plot_path, target, driven, f"{Path(log).name}: target {target.name} and measured speed",
           report["drive_quality"])
+    _echo_report(report, format_target_comparison, plot_path, as_json)
+
+
+def _echo_report(report, format_text, plot_path, as_json):
+    """The report as JSON, or as text (``format_text(report)``) and where the plot went."""
     if as_json:
         echo_json(report)
     else:
-        click.echo(format_target_comparison(report))
+        click.echo(format_text(report))
         if plot_path:
             click.echo(f"plot: {plot_path}")
 
@@ -126,9 +131,4 @@ def _compare_log(log, vehicle_spec, plot_path, profile_spec, as_json):
     if plot_path:
         target, driven, _ = run_traces(read_run(log))
         _plot(plot_path, target, driven, f"{Path(log).name}: target and measured speed", report["drive_quality"])
-    if as_json:
-        echo_json(report)
-    else:
-        click.echo(format_comparison(report))
-        if plot_path:
-            click.echo(f"plot: {plot_path}")
+    _echo_report(report, format_comparison, plot_path, as_json)
