@@ -4,7 +4,9 @@ bus on a thread, the simulated dyno (the real FMU) on a thread, and the trapezoi
 from __future__ import annotations
 
 import random
+import signal
 import threading
+import time
 
 import numpy as np
 
@@ -64,3 +66,15 @@ class SimulatedDyno:
         self.sim.stop("test ends")
         self.thread.join(10)
         self.model.close()
+
+
+def sigkill_when(process, done, timeout_s: float) -> str:
+    """SIGKILL ``process`` once ``done()`` is true (or after ``timeout_s``), wait for it and for the frames
+    still in flight; its stderr."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not done():
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    _out, err = process.communicate(timeout=30)
+    time.sleep(0.3)
+    return err

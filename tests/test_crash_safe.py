@@ -19,7 +19,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
 from cli_runner import run_cli
-from rig import BusWatcher, SimulatedDyno, multicast_group, trapezoid
+from rig import BusWatcher, SimulatedDyno, multicast_group, sigkill_when, trapezoid
 from dynotools.can import load_profile
 from dynotools.can.bus import open_bus
 from dynotools.cycle import save_cycle
@@ -64,12 +64,7 @@ def test_replay_killed_with_sigkill_leaves_a_log_that_compare_recovers(tmp_path)
                                "--feedback-timeout-s", "5"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and sum(f[3] > 0 for f in heard) < 400:
-            time.sleep(0.02)                                      # 4 s of real time into the run
-        replay.send_signal(signal.SIGKILL)
-        replay.communicate(timeout=30)
-        time.sleep(0.3)                                           # frames still in flight reach the listener
+        sigkill_when(replay, lambda: sum(f[3] > 0 for f in heard) >= 400, 30)   # 4 s of real time into the run
     finally:
         if replay.poll() is None:
             replay.kill()

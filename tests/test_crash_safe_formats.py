@@ -9,7 +9,6 @@ MCAP reader, python-can's BLF/ASC/TRC/candump readers, asammdf, csv).
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import can
@@ -18,7 +17,7 @@ from dynotools.can import load_profile
 from dynotools.can.bus import open_bus
 from dynotools.cycle import save_cycle
 from dynotools.runs import read_run, unfinished_logs
-from rig import BusWatcher, SimulatedDyno, multicast_group, trapezoid
+from rig import BusWatcher, SimulatedDyno, multicast_group, sigkill_when, trapezoid
 
 PROTOCOL = load_profile()
 SPEEDUP = 4.0
@@ -58,12 +57,7 @@ def test_what_each_format_keeps_when_the_replay_is_killed(tmp_path):
         args += ["--log", str(log)]
     replay = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(seen) < 1000:    # 10 s of real time into the run
-            time.sleep(0.02)
-        replay.send_signal(signal.SIGKILL)
-        _out, err = replay.communicate(timeout=30)
-        time.sleep(0.3)
+        err = sigkill_when(replay, lambda: len(seen) >= 1000, 60)   # 10 s of real time into the run
     finally:
         if replay.poll() is None:
             replay.kill()
