@@ -157,6 +157,82 @@ def test_cantools_decodes_the_exported_frames(example):
     assert speeds == pytest.approx([m["speed_kmh"] for _, m in run.setpoints], abs=0.006)
 
 
+# ------------------------------------------------------------------------------------------ ASC, TRC, candump
+
+def _frames_columns(frames):
+    """RunColumns holding ``frames``: (log time ns, id, extended, rx, data) each."""
+    import base64
+
+    from dynotools.runs.columns import RunColumns
+    from dynotools.runs.schema import FRAMES_TOPIC
+
+    columns = RunColumns()
+    columns.add(FRAMES_TOPIC, [f[0] for f in frames], [
+        {"direction": "rx" if f[3] else "tx", "id": f[1], "is_extended_id": f[2],
+         "data": base64.b64encode(f[4]).decode()} for f in frames])
+    return columns
+
+
+def _one_by_one(columns, path):
+    """The frames of ``columns`` written by python-can's writer for ``path``'s suffix, one message at a time."""
+    with can.Logger(path) as writer:
+        for message in columns.can_messages():
+            writer.on_message_received(message)
+
+
+def _same_text(ours: Path, theirs: Path) -> None:
+    """The two files are equal, byte for byte, but for the ASC header's date line (the time of writing)
+    and the TRC header's path line (the file python-can wrote: an export's temporary name)."""
+    a, b = ours.read_bytes().split(b"\n"), theirs.read_bytes().split(b"\n")
+    skip = {".asc": (0, b"date "), ".trc": (4, b";   /")}.get(ours.suffix)
+    if skip:
+        line, start = skip
+        assert a[line].startswith(start) and b[line].startswith(start)
+        a[line] = b[line] = b""
+    assert a == b
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".trc", ".log"])
+def test_text_logs_equal_python_cans_writers_byte_for_byte(example, suffix, tmp_path):
+    from dynotools.runs.columns import read_columns
+
+    columns, _run = read_columns(EXAMPLE_LOG, topics=["/can/frames"])
+    _one_by_one(columns, tmp_path / f"reference{suffix}")
+    _same_text(example[suffix][0], tmp_path / f"reference{suffix}")
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".trc", ".log"])
+def test_text_logs_of_mixed_frames_over_many_blocks_equal_python_cans(suffix, tmp_path, monkeypatch):
+    """29-bit and 11-bit ids, rx and tx, 0 to 8 data bytes, times out of order and equal, over blocks of 7."""
+    from dynotools.runs import textlogs
+    from dynotools.runs.formats import write_can_log
+
+    rng = np.random.default_rng(5)
+    t0 = 1_700_000_000_123_456_789
+    frames = [(t0 + int(rng.integers(0, 5_000_000_000)) // 7 * 7, int(rng.integers(0, 2 ** 29)) if ext
+               else int(rng.integers(0, 2 ** 11)), ext, bool(rng.integers(2)), rng.bytes(int(rng.integers(0, 9))))
+              for ext in rng.integers(0, 2, 200).astype(bool).tolist()]
+    frames.append(frames[10][:1] + frames[11][1:])     # two frames at one time
+    monkeypatch.setattr(textlogs, "BLOCK_FRAMES", 7)
+    columns = _frames_columns(frames)
+    write_can_log(columns, tmp_path / f"ours{suffix}")
+    _one_by_one(columns, tmp_path / f"reference{suffix}")
+    _same_text(tmp_path / f"ours{suffix}", tmp_path / f"reference{suffix}")
+    assert len(list(can.LogReader(tmp_path / f"ours{suffix}"))) == len(frames)
+
+
+def test_a_can_fd_frame_leaves_the_text_log_to_python_can(tmp_path):
+    from dynotools.runs.formats import write_can_log
+
+    frames = [(1_700_000_000_000_000_000 + k * 10_000_000, 0x100 + k, False, True, bytes(range(12 if k == 2 else 8)))
+              for k in range(5)]
+    columns = _frames_columns(frames)
+    write_can_log(columns, tmp_path / "ours.asc")
+    _one_by_one(columns, tmp_path / "reference.asc")
+    _same_text(tmp_path / "ours.asc", tmp_path / "reference.asc")
+    assert b"CANFD" in (tmp_path / "ours.asc").read_bytes()
+
+
 # ------------------------------------------------------------------------------------------ CSV
 
 def test_csv_has_every_sample_on_one_time_base_with_units(example):

@@ -123,16 +123,19 @@ class RunColumns:
     @staticmethod
     def _field_block(channels, messages):
         """The values of the channels' fields in ``messages`` as one messages x channels float array,
-        taken with one ``itemgetter`` per message and converted by numpy at once; None when a message
+        taken with one ``itemgetter`` per message and read by ``numpy.fromiter``; None when a message
         lacks a field or a value is not a number (then :meth:`_field_values` takes them one by one)."""
         import numpy as np
 
+        if len(channels) < 2:       # itemgetter of one field gives values, not tuples
+            return None
         try:
-            rows = list(map(operator.itemgetter(*(channel.field for channel in channels)), messages))
-            block = np.array(rows, dtype=np.float64)
+            rows = map(operator.itemgetter(*(channel.field for channel in channels)), messages)
+            count = len(messages) * len(channels)
+            block = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.float64, count=count)
         except (KeyError, TypeError, ValueError):
             return None
-        return block if block.shape == (len(messages), len(channels)) else None
+        return block.reshape(len(messages), len(channels))
 
     @staticmethod
     def _field_values(channels, messages):
@@ -187,7 +190,10 @@ class RunColumns:
     @property
     def start_ns(self) -> int | None:
         """The earliest log time of any sample or frame (the time origin of the exports), or None."""
-        firsts = [min(t) for t in (*self.times.values(), self.frame_times) if len(t)]
+        import numpy as np
+
+        firsts = [int(np.frombuffer(t, dtype=np.int64).min()) for t in (*self.times.values(), self.frame_times)
+                  if len(t)]
         return min(firsts) if firsts else None
 
     def frames(self):
@@ -198,17 +204,10 @@ class RunColumns:
             yield t, ident, bool(flags & FLAG_EXTENDED), bool(flags & FLAG_RX), bytes(data[offset:offset + length])
             offset += length
 
-    def can_messages(self):
-        """Every frame as a ``can.Message`` (as :func:`can_message` makes it), in log time order (a stable
-        sort of the order logged). The messages are made by ``map`` over columns, with ``can.Message``'s
-        arguments by position (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
-        channel, dlc, data, is_fd, is_rx: its documented order), each data a ``bytearray`` of its own."""
-        import can
+    def sorted_frames(self) -> "SortedFrames":
+        """Every frame in log time order (a stable sort of the order logged), as columns."""
         import numpy as np
 
-        n = self.frame_count
-        if not n:
-            return iter(())
         times = np.frombuffer(self.frame_times, dtype=np.int64)
         lengths = np.frombuffer(self.frame_lengths, dtype=np.uint8)
         flags = np.frombuffer(self.frame_flags, dtype=np.uint8)
@@ -218,9 +217,42 @@ class RunColumns:
             order = np.argsort(times, kind="stable")
             times, lengths, flags, ids = times[order], lengths[order], flags[order], ids[order]
             datas = [datas[i] for i in order.tolist()]
+        return SortedFrames(times / 1e9, ids, (flags & FLAG_EXTENDED) != 0, (flags & FLAG_RX) != 0, lengths, datas)
+
+    def can_messages(self):
+        """Every frame as a ``can.Message`` (as :func:`can_message` makes it), in log time order (a stable
+        sort of the order logged)."""
+        return self.sorted_frames().messages() if self.frame_count else iter(())
+
+
+@dataclass
+class SortedFrames:
+    """Frames in log time order as columns: ``timestamps_s`` (float64, s since the Unix epoch, as
+    ``can.Message.timestamp`` has them), ``ids``, ``extended`` and ``rx`` (bool), ``lengths`` (data bytes)
+    and ``datas`` (one ``bytearray`` per frame)."""
+
+    timestamps_s: object
+    ids: object
+    extended: object
+    rx: object
+    lengths: object
+    datas: list
+
+    def __len__(self) -> int:
+        return len(self.datas)
+
+    def messages(self, start: int = 0, stop: int | None = None):
+        """The frames ``start``..``stop`` as ``can.Message`` objects (as :func:`can_message` makes them),
+        made by ``map`` over the columns with ``can.Message``'s arguments by position (timestamp,
+        arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data, is_fd, is_rx:
+        its documented order); a frame of more than 8 bytes is a CAN FD frame."""
+        import can
+
+        part = slice(start, stop)
         no = itertools.repeat(False)
-        return map(can.Message, (times / 1e9).tolist(), ids.tolist(), ((flags & FLAG_EXTENDED) != 0).tolist(),
-                   no, no, itertools.repeat(0), lengths.tolist(), datas, no, ((flags & FLAG_RX) != 0).tolist())
+        return map(can.Message, self.timestamps_s[part].tolist(), self.ids[part].tolist(),
+                   self.extended[part].tolist(), no, no, itertools.repeat(0), self.lengths[part].tolist(),
+                   self.datas[part], (self.lengths[part] > 8).tolist(), self.rx[part].tolist())
 
 
 def _split(data: bytearray, lengths) -> list:
@@ -239,13 +271,13 @@ def _split(data: bytearray, lengths) -> list:
 
 def can_message(log_time_ns: int, message: dict):
     """The ``can.Message`` of one ``/can/frames`` message: timestamp in s since the Unix epoch, ``is_rx``
-    from its direction, channel 0 (a run has one bus)."""
+    from its direction, channel 0 (a run has one bus), CAN FD when its data is longer than 8 bytes."""
     import can
 
     data = base64.b64decode(message.get("data", ""))
     return can.Message(timestamp=log_time_ns / 1e9, arbitration_id=int(message.get("id", 0)),
                        is_extended_id=bool(message.get("is_extended_id")), is_rx=message.get("direction") == "rx",
-                       dlc=len(data), data=data, channel=0)
+                       dlc=len(data), data=data, channel=0, is_fd=len(data) > 8)
 
 
 def read_columns(path, topics=None) -> tuple:

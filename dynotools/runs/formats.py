@@ -16,11 +16,12 @@ Every function writes the file it is given (the callers write to a temporary fil
 
 from __future__ import annotations
 
-import collections
 import datetime
 import json
+from pathlib import Path
 
 import numpy as np
+import orjson
 
 from .columns import CHANNEL_TOPICS, CHANNELS, FLAG_EXTENDED, FLAG_RX
 from .schema import DBC_ATTACHMENT
@@ -131,26 +132,48 @@ def write_mf4(columns, path, attachments: dict, metadata: dict) -> dict:
 
 # ------------------------------------------------------------------------------------------ CSV
 
-def write_csv(columns, path) -> dict:
-    """Write the physical channels to ``path`` as CSV (``time_s`` plus one column per channel)."""
+#: rows formatted per block (bounds the memory of a long run's export: some 10 MB a block)
+CSV_BLOCK_ROWS = 65536
+
+
+def csv_table(columns):
+    """(rows x (1 + channels) float array: ``time_s`` since the first sample, then every channel, NaN in
+    the cells of the other topic's rows; the sample counts per topic). The rows of both topics are merged
+    in log time order (a stable sort: setpoints before feedback at the same time)."""
     start_ns = columns.start_ns or 0
-    header = ",".join(["time_s", *(c.column for c in CHANNELS)])
-    blocks, times = [], []
+    times, blocks, counts = [], [], {}
     for topic in CHANNEL_TOPICS:
         t, values = _sorted_topic(columns, topic, start_ns)
-        places = [i for i, c in enumerate(CHANNELS) if c.topic == topic]   # contiguous
-        before, after = places[0], len(CHANNELS) - places[-1] - 1
-        template = "%.9f" + "," * (before + 1) + ",".join(["%.10g"] * len(values)) + "," * after
-        # one formatting of the whole topic (the rows' template repeated), then cut into its rows
-        flat = np.column_stack([t, *values.values()]).ravel().tolist()
-        blocks.append(("\n".join([template] * len(t)) % tuple(flat)).split("\n") if len(t) else [])
+        block = np.full((len(t), 1 + len(CHANNELS)), np.nan)
+        block[:, 0] = t
+        for i, channel in enumerate(CHANNELS, start=1):
+            if channel in values:
+                block[:, i] = values[channel]
         times.append(t)
-    lines = [line for block in blocks for line in block]
-    order = np.argsort(np.concatenate(times), kind="stable").tolist() if lines else []
-    text = "\n".join([header, *map(lines.__getitem__, order)]) + "\n"
-    with open(path, "w", encoding="utf-8", newline="\n") as handle:
-        handle.write(text.replace("nan", ""))
-    return {"rows": len(lines), **{GROUP_NAMES[topic]: len(t) for topic, t in zip(CHANNEL_TOPICS, times)}}
+        blocks.append(block)
+        counts[GROUP_NAMES[topic]] = len(t)
+    order = np.argsort(np.concatenate(times), kind="stable")
+    return np.concatenate(blocks)[order], counts
+
+
+def csv_text(table) -> bytes:
+    """The rows of ``table`` as CSV lines: each number the shortest text that reads back to the same
+    double (orjson's formatting, an integral value without ``.0``), NaN an empty cell."""
+    text = orjson.dumps(np.ascontiguousarray(table), option=orjson.OPT_SERIALIZE_NUMPY)
+    text = text[2:-2].replace(b"],[", b"\n").replace(b"null", b"") + b"\n"
+    return text.replace(b".0,", b",").replace(b".0\n", b"\n")
+
+
+def write_csv(columns, path) -> dict:
+    """Write the physical channels to ``path`` as CSV (``time_s`` plus one column per channel, units in
+    the names); returns the rows and the samples per topic written."""
+    table, counts = csv_table(columns)
+    header = ",".join(["time_s", *(c.column for c in CHANNELS)]) + "\n"
+    with open(path, "wb") as handle:
+        handle.write(header.encode())
+        for start in range(0, len(table), CSV_BLOCK_ROWS):
+            handle.write(csv_text(table[start:start + CSV_BLOCK_ROWS]))
+    return {"rows": len(table), **counts}
 
 
 # ------------------------------------------------------------------------------------------ CAN logs
@@ -173,10 +196,14 @@ def open_can_log(path, live: bool = False):
 
 def write_can_log(columns, path) -> dict:
     """Write every frame to ``path`` with python-can's writer for its suffix; timestamps in s since the
-    Unix epoch."""
+    Unix epoch. The text formats' lines between the first frame and the end are formatted in blocks in
+    the writer's layout (:mod:`.textlogs`)."""
+    from .textlogs import write_text_log
+
     writer = open_can_log(path)
     try:
-        collections.deque(map(writer.on_message_received, columns.can_messages()), maxlen=0)
+        if columns.frame_count:
+            write_text_log(writer, columns.sorted_frames(), Path(path).suffix.lower())
     finally:
         writer.stop()
     return {"frames": columns.frame_count}
