@@ -20,6 +20,7 @@ import base64
 import csv
 import json
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -180,6 +181,10 @@ BASELINES = {".mf4": baseline_mf4, ".csv": baseline_csv}
 FORMATS = (".mf4", ".blf", ".asc", ".trc", ".log", ".csv")
 
 
+def median(values) -> float:
+    return statistics.median(list(values))
+
+
 def timed(func, *args) -> tuple:
     """(wall s, CPU s of this process) of one call."""
     wall, cpu = time.perf_counter(), time.process_time()
@@ -237,10 +242,10 @@ def main(argv=None) -> int:
                      if suffix not in BASELINES else [(float("nan"), float("nan"))])
             cli = [timed_cli(log, Path(folder) / f"cli{suffix}") for _ in range(args.repeat)] if args.cli else \
                 [(float("nan"), float("nan"))]
-            rows.append({"writer_alone_s": min(w for w, _ in alone), "writer_alone_cpu_s": min(c for _, c in alone),
-                         "cli_s": min(w for w, _ in cli), "cli_cpu_s": min(c for _, c in cli),
-                         "format": suffix, "export_s": min(w for w, _ in ours), "export_cpu_s": min(c for _, c in ours),
-                         "baseline_s": min(w for w, _ in theirs), "baseline_cpu_s": min(c for _, c in theirs),
+            rows.append({"writer_alone_s": median(w for w, _ in alone), "writer_alone_cpu_s": median(c for _, c in alone),
+                         "cli_s": median(w for w, _ in cli), "cli_cpu_s": median(c for _, c in cli),
+                         "format": suffix, "export_s": median(w for w, _ in ours), "export_cpu_s": median(c for _, c in ours),
+                         "baseline_s": median(w for w, _ in theirs), "baseline_cpu_s": median(c for _, c in theirs),
                          "export_bytes": out.stat().st_size, "baseline_bytes": base.stat().st_size})
         log_bytes = log.stat().st_size
         load = os.getloadavg()[0]

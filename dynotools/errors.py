@@ -96,3 +96,24 @@ class LogWriteError(ReplayAborted):
     """
 
     exit_code = 8
+
+
+def checked_number(value, what: str, value_range: tuple, unit: str = "") -> float:
+    """``value`` as a float, if it is a finite number in ``value_range`` (low, high; inclusive), else an
+    :class:`InputError` naming ``what``: "WHAT must be a number, got 'x'" or "WHAT must be in LOW .. HIGH
+    UNIT, got VALUE".
+
+    >>> checked_number("2.5", "margin", (0, 3))
+    2.5
+    """
+    import math
+
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number, got {value!r}") from None
+    low, high = value_range
+    if not (math.isfinite(number) and low <= number <= high):
+        unit = f" {unit}" if unit else ""
+        raise InputError(f"{what} must be in {low:g} .. {high:g}{unit}, got {number:g}{unit}")
+    return number

@@ -24,7 +24,7 @@ def export_command(log, out_path, overwrite, as_json):
     .mf4   ASAM MDF 4.10 (asammdf): the physical channels with units (target and measured speed in km/h,
            speed error, force in N, accelerations, run mode, cycle time, ...) and the raw frames as CAN
            bus logging, with the log's DBC attached: asammdf's extract_bus_logging decodes them
-    .blf .asc .trc .log   the raw frames, written by python-can's writers (.log: candump)
+    .blf .asc .trc .log   the raw frames in python-can's writers' layouts (.log: candump)
     .csv   the physical channels on one time base (time_s since the first sample), units in the names
 
     Every frame and every sample of the log is exported. The file is written under a temporary name

@@ -6,10 +6,11 @@
   ``MF4Writer`` and Vector tools write), so that ``MDF.extract_bus_logging`` with the DBC decodes them.
   The log's attachments (cycle CSV, profile and DBC) and its metadata (``dynotools.json``) are attached.
 - ``.blf``, ``.asc``, ``.trc``, ``.log`` (candump): the raw frames through python-can's writers
-  (``can.Logger`` picks the writer by suffix).
+  (``can.Logger`` picks the writer by suffix); the text formats' lines after the first frame are
+  formatted in blocks in the writer's layout (:mod:`.textlogs`).
 - ``.csv``: the physical channels on one time base (the log times of all setpoints and feedback,
   merged), ``time_s`` since the first sample, units in the column names; a channel's cell is empty in
-  the rows of the other topic's samples.
+  the rows of the other topic's samples; each number the shortest text that reads back to its double.
 
 Every function writes the file it is given (the callers write to a temporary file and rename it).
 """

@@ -17,13 +17,12 @@ a held mean speed (docs/method.md, section 5, "Holding the distance").
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..cycle import Cycle, cumulative_distance_m
-from ..errors import InputError, TransformError
+from ..errors import InputError, TransformError, checked_number
 
 if TYPE_CHECKING:  # problem and model import this module
     from .problem import Problem
@@ -53,13 +52,7 @@ def distance_target_m(cycle: Cycle, upper_mps, distance_m_target=None, keep_dist
     elif distance_m_target is None:
         return None
     else:
-        try:
-            target = float(distance_m_target)
-        except (TypeError, ValueError):
-            raise InputError(f"distance target must be a number of m, got {distance_m_target!r}") from None
-    low, high = DISTANCE_RANGE_M
-    if not (math.isfinite(target) and low <= target <= high):
-        raise InputError(f"distance target must be between {low:g} and {high:g} m, got {target:g} m")
+        target = checked_number(distance_m_target, "distance target", DISTANCE_RANGE_M, "m")
     reach = float(cumulative_distance_m(upper_mps, cycle.dt_s)[-1])
     if target > reach:
         raise TransformError(f"infeasible requirement: {requirement_label(target)} cannot be met: at the speed "

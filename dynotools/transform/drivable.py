@@ -28,14 +28,13 @@ Each row's first and second derivatives are written out (docs/method.md, section
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import physics
-from ..errors import InputError, TransformError
+from ..errors import InputError, TransformError, checked_number
 from ..vehicle import Vehicle, powertrain_limits
 
 if TYPE_CHECKING:  # problem and model import this module
@@ -76,12 +75,7 @@ def drivable_limits(vehicle: Vehicle, drivable=False, margin=None) -> DrivableLi
             raise InputError("a drivable margin needs the drivable limits switched on")
         return None
     margin = DRIVABLE_MARGIN if margin is None else margin
-    try:
-        margin = float(margin)
-    except (TypeError, ValueError):
-        raise InputError(f"drivable margin must be a number, got {margin!r}") from None
-    if not (math.isfinite(margin) and 0.0 <= margin <= MAX_DRIVABLE_MARGIN):
-        raise InputError(f"drivable margin must be a share between 0 and {MAX_DRIVABLE_MARGIN:g}, got {margin:g}")
+    margin = checked_number(margin, "drivable margin (a share)", (0.0, MAX_DRIVABLE_MARGIN))
     limits = powertrain_limits(vehicle)
     return DrivableLimits(limits.max_tractive_force_n, limits.max_power_w, limits.max_brake_force_n,
                           vehicle.rotating_inertia_factor * vehicle.mass_kg, margin, limits.derived)

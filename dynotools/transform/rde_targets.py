@@ -52,7 +52,7 @@ import numpy as np
 
 from .. import rde
 from ..cycle import MAX_SPEED_KMH
-from ..errors import InputError, TransformError
+from ..errors import InputError, TransformError, checked_number
 from ..measures import COAST_TOLERANCE_MPS, TRACTION
 from ..units import KMH_PER_MPS
 
@@ -106,14 +106,7 @@ def _bounds_per_bin(values, what, unit, value_range) -> tuple:
             raise InputError(f"{what}: unknown speed bin {name!r} (one of {', '.join(rde.BINS)})")
         if name in out:
             raise InputError(f"{what}: the {name} bin is given twice")
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise InputError(f"{what} of the {name} bin must be a number, got {value!r}") from None
-        low, high = value_range
-        if not (math.isfinite(value) and low <= value <= high):
-            raise InputError(f"{what} of the {name} bin must be in {low:g} .. {high:g} {unit}, got {value:g}")
-        out[name] = value
+        out[name] = checked_number(value, f"{what} of the {name} bin", value_range, unit)
     return tuple(out.items())
 
 
