@@ -127,8 +127,9 @@ def _compare_log(log, vehicle_spec, plot_path, profile_spec, as_json):
     from ..runs import read_run
     from ..runs.compare import compare_run, format_comparison, run_traces
 
-    report = compare_run(log, vehicle_spec, profile=profile_spec)
+    run = read_run(log)
+    report = compare_run(run, vehicle_spec, profile=profile_spec)
     if plot_path:
-        target, driven, _ = run_traces(read_run(log))
+        target, driven, _ = run_traces(run)
         _plot(plot_path, target, driven, f"{Path(log).name}: target and measured speed", report["drive_quality"])
     _echo_report(report, format_comparison, plot_path, as_json)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..cycle import Cycle, parse_cycle_text
 from ..errors import InputError
-from .reader import read_run, require_fields
+from .reader import RunLog, read_run, require_fields
 from .schema import CYCLE_ATTACHMENT, FEEDBACK_TOPIC, SETPOINT_TOPIC
 from .timing import setpoint_timing
 
@@ -219,7 +219,8 @@ def run_protocol(run, profile=None):
 
 
 def compare_run(path, vehicle=None, profile=None) -> dict:
-    """The comparison report of a replay log (JSON-serialisable).
+    """The comparison report of a replay log (JSON-serialisable); ``path`` the log's path, or the
+    :class:`~dynotools.runs.reader.RunLog` read from it.
 
     ``vehicle``: a Vehicle, name or TOML path; default the vehicle recorded in the log, else ``paper``.
     ``profile``: the protocol to name the logged frames by (default: the one the log carries).
@@ -230,7 +231,8 @@ def compare_run(path, vehicle=None, profile=None) -> dict:
     from ..drivequality import assess
     from ..vehicle import load_vehicle
 
-    run = read_run(path)
+    run = path if isinstance(path, RunLog) else read_run(path)
+    path = run.path
     info, summary = run.info, run.summary
     vehicle = load_vehicle(vehicle if vehicle is not None else (info.get("vehicle") or "paper"))
     target, driven, reached = run_traces(run)
