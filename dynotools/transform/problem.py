@@ -187,15 +187,8 @@ def _finite_time(value, what) -> float:
     return value
 
 
-def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamma=None, like=None,
-                  p_avg_w=None, p_max_w=None, e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None,
-                  v_max_mps=None, objective="similar", start=None, reference=None,
-                  proximity_weight=None, mode_margin_mps=None, rde=None, distance_m=None, keep_distance=False,
-                  drivable=False, drivable_margin=None) -> Problem:
-    """Check the inputs and set up the problem (targets, fixed samples, modes, bounds); ``rde`` an
-    :class:`~dynotools.transform.rde_targets.RdeRequest` (trip-dynamics bounds per speed bin) or None;
-    ``distance_m`` or ``keep_distance`` hold the distance (:func:`dynotools.transform.distance.distance_target_m`);
-    ``drivable`` bounds the wheel force, power and brake force (:mod:`dynotools.transform.drivable`)."""
+def _checked_settings(objective, proximity_weight, mode_margin_mps) -> tuple:
+    """(objective, proximity weight, mode margin m/s) checked, the defaults filled in."""
     if mode_margin_mps is None:
         mode_margin_mps = MODE_MARGIN_MPS
     if not (MODE_MARGIN_MPS <= mode_margin_mps <= MAX_MODE_MARGIN_MPS):
@@ -209,6 +202,13 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
     proximity_weight = _positive(proximity_weight, "proximity weight", allow_zero=True)
     if objective == "paper" and proximity_weight:
         raise InputError("objective 'paper' is pure jerk: a proximity weight needs objective 'similar'")
+    return objective, proximity_weight, float(mode_margin_mps)
+
+
+def _checked_requirements(vehicle: Vehicle, alpha, beta, gamma, p_avg_w, p_max_w, e_recup_j, decel_max_mps2,
+                          v_max_mps) -> tuple:
+    """The requirement values checked (None stays None; the speed bound defaults to the vehicle's), and
+    the vehicle's road load and a_max law checked for the NLP."""
     alpha = _positive(alpha, "alpha target (m^2/s^2)")
     if beta is not None and _positive(beta, "beta target (share)") > 1.0:
         raise InputError(f"beta target must lie in (0, 1] (the traction share of the distance), got {beta:g}")
@@ -225,33 +225,31 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
     if vehicle.a_max.linear_pieces() is None:
         raise InputError(f"vehicle {vehicle.name!r}: the a_max law is not concave; the transformation "
                          "writes it as linear rows and needs a concave law")
+    return alpha, beta, gamma, p_avg_w, p_max_w, e_recup_j, decel_max_mps2, v_max_mps
 
-    dt = cycle.dt_s
-    n = cycle.n
-    t = cycle.time_s
-    original = compute_measures(cycle, vehicle)
-    v_orig = cycle.speed_mps
-    v_start, inserted, insert_list = _place_inserts(cycle, inserts)
-    kept, keep_windows = _keep_windows(cycle, keep, inserted)
 
-    # the original's modes everywhere, an inserted segment's own modes inside it; on the cycle's grade,
-    # which stays attached to time (docs/method.md, "Grade in the transformation")
+def _target_modes(cycle: Cycle, vehicle: Vehicle, v_start, inserted, kept) -> tuple:
+    """(operating mode of every sample, mask of the fixed samples: idle, inserted or kept). The modes are
+    the original's everywhere and an inserted segment's own inside it, on the cycle's grade, which stays
+    attached to time (docs/method.md, "Grade in the transformation"). Refuses a cycle left with no free
+    moving sample."""
     grade = cycle.grade if cycle.has_grade else 0.0
-    target_modes = operating_modes(v_orig, dt, vehicle, grade=grade)
+    target_modes = operating_modes(cycle.speed_mps, cycle.dt_s, vehicle, grade=grade)
     if inserted.any():
-        target_modes[inserted] = operating_modes(v_start, dt, vehicle, grade=grade)[inserted]
-    idle = target_modes == IDLE
-    fixed = idle | inserted | kept
+        target_modes[inserted] = operating_modes(v_start, cycle.dt_s, vehicle, grade=grade)[inserted]
+    fixed = (target_modes == IDLE) | inserted | kept
     if not (~fixed).any():
         raise InputError("every sample is fixed (idle, kept or inserted): nothing to transform")
     if not (target_modes[~fixed] != IDLE).any():
         raise InputError("no moving sample is free to change")
+    return target_modes, fixed
 
-    warnings, both_fixed = _check_fixed_samples(cycle, vehicle, v_start, fixed, decel_max_mps2, v_max_mps)
 
-    targets = _targets(cycle, vehicle, original, like, alpha, beta, gamma, p_avg_w, e_recup_j, p_max_w,
-                       v_start, both_fixed, v_max_mps)
-
+def _sample_bounds(cycle: Cycle, target_modes, fixed, v_start, v_max_mps) -> tuple:
+    """(lower, upper) speed bound of every sample, m/s: a moving sample stays above a small speed, an idle
+    one at 0, a fixed one at its value; refuses a speed bound below a moving sample's floor."""
+    n, t = cycle.n, cycle.time_s
+    idle = target_modes == IDLE
     moving = target_modes != IDLE
     lower = np.where(moving, np.minimum(MIN_MOVING_SPEED_MPS, 0.5 * v_start), 0.0)
     upper = np.full(n, np.inf if v_max_mps is None else v_max_mps)
@@ -263,6 +261,33 @@ def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamm
         k = int(np.flatnonzero(crossed)[0])
         raise InputError(f"the maximum speed {upper[k] * KMH_PER_MPS:g} km/h is below the {lower[k] * KMH_PER_MPS:g} "
                          f"km/h a moving sample keeps (t = {t[k]:g} s)")
+    return lower, upper
+
+
+def build_problem(cycle: Cycle, vehicle: Vehicle, *, alpha=None, beta=None, gamma=None, like=None,
+                  p_avg_w=None, p_max_w=None, e_recup_j=None, inserts=(), keep=(), decel_max_mps2=None,
+                  v_max_mps=None, objective="similar", start=None, reference=None,
+                  proximity_weight=None, mode_margin_mps=None, rde=None, distance_m=None, keep_distance=False,
+                  drivable=False, drivable_margin=None) -> Problem:
+    """Check the inputs and set up the problem (targets, fixed samples, modes, bounds); ``rde`` an
+    :class:`~dynotools.transform.rde_targets.RdeRequest` (trip-dynamics bounds per speed bin) or None;
+    ``distance_m`` or ``keep_distance`` hold the distance (:func:`dynotools.transform.distance.distance_target_m`);
+    ``drivable`` bounds the wheel force, power and brake force (:mod:`dynotools.transform.drivable`)."""
+    objective, proximity_weight, mode_margin_mps = _checked_settings(objective, proximity_weight, mode_margin_mps)
+    alpha, beta, gamma, p_avg_w, p_max_w, e_recup_j, decel_max_mps2, v_max_mps = _checked_requirements(
+        vehicle, alpha, beta, gamma, p_avg_w, p_max_w, e_recup_j, decel_max_mps2, v_max_mps)
+
+    original = compute_measures(cycle, vehicle)
+    v_start, inserted, insert_list = _place_inserts(cycle, inserts)
+    kept, keep_windows = _keep_windows(cycle, keep, inserted)
+    target_modes, fixed = _target_modes(cycle, vehicle, v_start, inserted, kept)
+
+    warnings, both_fixed = _check_fixed_samples(cycle, vehicle, v_start, fixed, decel_max_mps2, v_max_mps)
+
+    targets = _targets(cycle, vehicle, original, like, alpha, beta, gamma, p_avg_w, e_recup_j, p_max_w,
+                       v_start, both_fixed, v_max_mps)
+
+    lower, upper = _sample_bounds(cycle, target_modes, fixed, v_start, v_max_mps)
     distance_target = distance_target_m(cycle, upper, distance_m, keep_distance)
     if distance_target is not None:
         targets["distance_m"] = distance_target
