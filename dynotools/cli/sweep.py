@@ -71,7 +71,28 @@ def sweep_command(cycles, vehicles, like, drivable, simulate, step_s, workers, d
     if len(cycles) * len(vehicles) > MAX_PAIRS:  # before loading them all
         raise InputError(f"--cycles x --vehicles: {len(cycles)} x {len(vehicles)} = {len(cycles) * len(vehicles)} "
                          f"pairs (at most {MAX_PAIRS} in one sweep)")
-    for spec in cycles:  # refuse bad inputs before any work is sent out
+    _check_inputs(cycles, vehicles, like, drivable, step_s, out_dir)
+    items = sweep_items(cycles, vehicles, like=like, simulate=simulate, out_dir=out_dir.resolve(), step_s=step_s,
+                        drivable=drivable)
+    bar = ProgressBar(len(items), "sweep", quiet=quiet)
+
+    def progress(done, total, row):
+        bar.update(done, f"{row['cycle']} x {row['vehicle']}: {row['status']}")
+
+    rows = _run_pairs(items, workers, dask_address, out_dir, progress, bar)
+    write_table(rows, out_dir / "results.csv")
+    failed = sum(1 for r in rows if r["status"] != "ok")
+    if as_json:
+        echo_json([{k: r.get(k) for k in TABLE_COLUMNS} for r in rows])
+    else:
+        _echo_rows(rows, like, simulate)
+        click.echo(f"wrote {out_dir / 'results.csv'} ({len(rows)} pairs, {failed} failed)")
+
+
+def _check_inputs(cycles, vehicles, like, drivable, step_s, out_dir) -> None:
+    """Refuse bad inputs before any work is sent out: every cycle, vehicle and --like loaded, the
+    communication step checked against each cycle, the outputs apart from the inputs."""
+    for spec in cycles:
         check_step_option(load_cycle(spec), step_s)
     for spec in vehicles:
         load_vehicle(spec)
@@ -81,13 +102,11 @@ def sweep_command(cycles, vehicles, like, drivable, simulate, step_s, workers, d
                          + [("--like", like)], outputs={"results.csv": out_dir / "results.csv"})
     if drivable and not like:
         raise InputError("--drivable: only with --like (it bounds the transformation)")
-    items = sweep_items(cycles, vehicles, like=like, simulate=simulate, out_dir=out_dir.resolve(), step_s=step_s,
-                        drivable=drivable)
-    bar = ProgressBar(len(items), "sweep", quiet=quiet)
 
-    def progress(done, total, row):
-        bar.update(done, f"{row['cycle']} x {row['vehicle']}: {row['status']}")
 
+def _run_pairs(items, workers, dask_address, out_dir, progress, bar) -> list:
+    """The rows of ``items`` run on a Dask cluster (``dask_address``) or a local pool of ``workers``;
+    the pool is shut down however the sweep ends (the items not yet started dropped on an error)."""
     client = None
     if dask_address:
         executor, client = dask_executor(dask_address)
@@ -103,33 +122,31 @@ def sweep_command(cycles, vehicles, like, drivable, simulate, step_s, workers, d
             executor.shutdown(wait=True, cancel_futures=not finished)
         else:
             executor.shutdown(wait=True)
-        if client is not None:
             client.close()
         bar.close()
-    write_table(rows, out_dir / "results.csv")
-    failed = sum(1 for r in rows if r["status"] != "ok")
-    if as_json:
-        echo_json([{k: r.get(k) for k in TABLE_COLUMNS} for r in rows])
-    else:
-        header = ["cycle", "vehicle", "status", "alpha", "beta", "gamma", "P_avg kW"]
+    return rows
+
+
+def _echo_rows(rows, like, simulate) -> None:
+    """The rows as a text table (the transformation and FMU columns when asked for), failures on stderr."""
+    header = ["cycle", "vehicle", "status", "alpha", "beta", "gamma", "P_avg kW"]
+    if like:
+        header += ["transform", "max dev %"]
+    if simulate:
+        header += ["feasible", "RMSSE km/h"]
+    table = []
+    for r in rows:
+        line = [r["cycle"], r["vehicle"], r["status"], _f(r["alpha"], ".2f"), _f(r["beta"], ".4f"),
+                _f(r["gamma"], ".4f"), _f(r["p_avg_w"], ".3f", 1e-3)]
         if like:
-            header += ["transform", "max dev %"]
+            line += [r["transform_status"], _f(r["max_deviation_pct"], ".1e")]
         if simulate:
-            header += ["feasible", "RMSSE km/h"]
-        table = []
-        for r in rows:
-            line = [r["cycle"], r["vehicle"], r["status"], _f(r["alpha"], ".2f"), _f(r["beta"], ".4f"),
-                    _f(r["gamma"], ".4f"), _f(r["p_avg_w"], ".3f", 1e-3)]
-            if like:
-                line += [r["transform_status"], _f(r["max_deviation_pct"], ".1e")]
-            if simulate:
-                line += [r["feasible"], _f(r["rmsse_kmh"], ".3f")]
-            table.append(line)
-        click.echo(format_table(header, table, align="lll" + "r" * (len(header) - 3)))
-        for r in rows:
-            if r["status"] != "ok":
-                click.echo(f"{r['cycle']} x {r['vehicle']}: {r['error']}", err=True)
-        click.echo(f"wrote {out_dir / 'results.csv'} ({len(rows)} pairs, {failed} failed)")
+            line += [r["feasible"], _f(r["rmsse_kmh"], ".3f")]
+        table.append(line)
+    click.echo(format_table(header, table, align="lll" + "r" * (len(header) - 3)))
+    for r in rows:
+        if r["status"] != "ok":
+            click.echo(f"{r['cycle']} x {r['vehicle']}: {r['error']}", err=True)
 
 
 def _f(value, spec, scale=1.0):

@@ -46,8 +46,6 @@ def variants_command(cycle_spec, count, seed, vehicle_spec, amplitude, workers, 
     original (family.png). The folder appears complete or not at all: an existing folder must be empty
     or hold an older family (which is then replaced whole, no older variant left beside the new ones).
     """
-    from ..plot import plot_family, save_figure
-
     if not 1 <= count <= MAX_VARIANTS:
         raise InputError(f"-n must be between 1 and {MAX_VARIANTS}, got {count}")
     if not 0 <= seed < 2 ** 64:
@@ -72,6 +70,17 @@ def variants_command(cycle_spec, count, seed, vehicle_spec, amplitude, workers, 
         if executor is not None:
             executor.shutdown()
         bar.close()
+    document = _family_document(family, cycle, vehicle, seed)
+    _write_family(out_dir, family, cycle, document)
+    if as_json:
+        echo_json(document)
+        return
+    _echo_family(document, count)
+    click.echo(f"wrote {count} variants, family.json and family.png to {out_dir}")
+
+
+def _family_document(family, cycle, vehicle, seed) -> dict:
+    """family.json: the summary, the original's and each variant's measures, the pairwise distances."""
     base = compute_measures(cycle, vehicle)
     rows = []
     for variant, report in zip(family.variants, family.reports):
@@ -81,23 +90,31 @@ def variants_command(cycle_spec, count, seed, vehicle_spec, amplitude, workers, 
                      "max_deviation_pct": max(abs(v) for v in report["deviations_pct"].values()),
                      "distance_change_pct": report["similarity"]["distance_change_pct"],
                      "rmsse_to_original_kmh": report["similarity"]["rmsse_kmh"]})
-    summary = family.summary()
-    document = {"summary": summary, "vehicle": vehicle.name, "seed": seed,
+    return {"summary": family.summary(), "vehicle": vehicle.name, "seed": seed,
                 "original": {"name": cycle.name, "alpha": base.alpha, "beta": base.beta, "gamma": base.gamma,
                              "distance_m": base.distance_m},
                 "variants": rows, "pairwise_rmsse_kmh": family.pairwise_rmsse_kmh.tolist()}
-    # written into a temporary folder beside OUT, then moved in place (an older family is replaced whole)
+
+
+def _write_family(out_dir, family, cycle, document) -> None:
+    """The variants, family.json and family.png written into a temporary folder beside OUT, then moved in
+    place (an older family is replaced whole)."""
+    from ..plot import plot_family, save_figure
+
     with staged_folder(out_dir, is_family_file) as staging:
         for k, variant in enumerate(family.variants, start=1):
             (staging / f"variant_{k:03d}.csv").write_text(format_cycle_csv(variant))
         with atomic_write(staging / "family.json") as handle:
             json.dump(document, handle, indent=2)
         save_figure(plot_family(cycle, family.variants), staging / "family.png")
-    if as_json:
-        echo_json(document)
-        return
-    click.echo(f"{cycle.name}: alpha {base.alpha:.2f} m^2/s^2, beta {base.beta:.4f}, gamma {base.gamma:.4f} m/s^2, "
-               f"distance {base.distance_m / 1000:.3f} km (vehicle {vehicle.name})")
+
+
+def _echo_family(document, count) -> None:
+    """The family as text: the original's measures, a table of the variants, the pairwise distances."""
+    base, rows, summary = document["original"], document["variants"], document["summary"]
+    click.echo(f"{base['name']}: alpha {base['alpha']:.2f} m^2/s^2, beta {base['beta']:.4f}, "
+               f"gamma {base['gamma']:.4f} m/s^2, distance {base['distance_m'] / 1000:.3f} km "
+               f"(vehicle {document['vehicle']})")
     table = [[r["name"], f"{r['alpha']:.3f}", f"{r['beta']:.5f}", f"{r['gamma']:.5f}",
               f"{r['distance_m'] / 1000:.3f}", f"{r['distance_change_pct']:+.2f}", f"{r['rmsse_to_original_kmh']:.2f}",
               f"{r['max_deviation_pct']:.1e}"] for r in rows]
@@ -106,4 +123,3 @@ def variants_command(cycle_spec, count, seed, vehicle_spec, amplitude, workers, 
     if count > 1:
         click.echo(f"pairwise RMSSE: min {p['min']:.2f}, median {p['median']:.2f}, max {p['max']:.2f} km/h "
                    f"({summary['attempts']} draws for {count} variants)")
-    click.echo(f"wrote {count} variants, family.json and family.png to {out_dir}")
