@@ -298,10 +298,31 @@ def _checks(problem: Problem, written: Cycle, modes, achieved):
     """Every check of the written cycle against the problem: measures on target, modes kept, coast samples on
     their boundary, a_max, deceleration, idle and fixed samples, speed bounds, drivable and RDE rows. Returns
     (checks, deviations in %, the report's RDE sections)."""
-    cycle, vehicle, targets = problem.cycle, problem.vehicle, problem.targets
-    dt, t = cycle.dt_s, cycle.time_s
-    checks = {}
-    deviations = {}
+    checks, deviations = _measure_checks(problem.targets, achieved)
+    changed = modes != problem.target_modes
+    checks["modes_identical"] = _check(
+        not changed.any(), int(changed.sum()), 0, "samples",
+        "all modes kept" if not changed.any() else
+        f"{int(changed.sum())} sample(s) changed mode at {format_ranges(time_ranges(written.time_s, changed))}")
+    # the coast samples the NLP places (a fixed interval keeps the original's sample, as it was)
+    placed = np.r_[False, ~(problem.fixed[1:] & problem.fixed[:-1])]
+    coast_off = _coast_offsets_mps(written, problem.vehicle, (problem.target_modes == COAST) & placed)
+    worst_c = float(np.max(np.abs(coast_off), initial=0.0))
+    checks["coast_on_boundary"] = _check(worst_c <= COAST_BOUNDARY_TOL_MPS, worst_c, COAST_BOUNDARY_TOL_MPS, "m/s",
+                                         f"{coast_off.size} coast samples, largest |v - v_coast| {worst_c:.3g} m/s")
+    if problem.drivable is not None:
+        checks.update(drivable_checks(written, problem.vehicle, problem.drivable))
+    checks.update(_speed_checks(problem, written))
+    rde_sections = {}
+    if problem.rde is not None:  # trip dynamics of the written file, by the code of `measures`
+        rde_checks, rde_sections = problem.rde.report(written)
+        checks.update(rde_checks)
+    return checks, deviations, rde_sections
+
+
+def _measure_checks(targets: dict, achieved) -> tuple:
+    """(checks, deviations in %) of the achieved measures against their targets and the P_max bound."""
+    checks, deviations = {}, {}
     for key in ("alpha", "beta", "gamma", "p_avg_w", "e_recup_j", "distance_m"):
         if key not in targets:
             continue
@@ -315,19 +336,14 @@ def _checks(problem: Problem, written: Cycle, modes, achieved):
         deviations["p_max_w"] = 100.0 * (achieved.p_max_w - bound) / bound
         checks["p_max_bound"] = _check(achieved.p_max_w <= bound * (1 + BOUND_REL_TOL), achieved.p_max_w, bound, "W",
                                        f"P_max {achieved.p_max_w / 1000:.6g} kW, bound {bound / 1000:g} kW")
-    changed = modes != problem.target_modes
-    checks["modes_identical"] = _check(
-        not changed.any(), int(changed.sum()), 0, "samples",
-        "all modes kept" if not changed.any() else
-        f"{int(changed.sum())} sample(s) changed mode at {format_ranges(time_ranges(t, changed))}")
-    # the coast samples the NLP places (a fixed interval keeps the original's sample, as it was)
-    placed = np.r_[False, ~(problem.fixed[1:] & problem.fixed[:-1])]
-    coast_off = _coast_offsets_mps(written, vehicle, (problem.target_modes == COAST) & placed)
-    worst_c = float(np.max(np.abs(coast_off), initial=0.0))
-    checks["coast_on_boundary"] = _check(worst_c <= COAST_BOUNDARY_TOL_MPS, worst_c, COAST_BOUNDARY_TOL_MPS, "m/s",
-                                         f"{coast_off.size} coast samples, largest |v - v_coast| {worst_c:.3g} m/s")
-    if problem.drivable is not None:
-        checks.update(drivable_checks(written, vehicle, problem.drivable))
+    return checks, deviations
+
+
+def _speed_checks(problem: Problem, written: Cycle) -> dict:
+    """The checks of the written speeds: a_max and the deceleration limit held, idle and fixed samples
+    unchanged, the speed bounds held."""
+    dt, t, vehicle = written.dt_s, written.time_s, problem.vehicle
+    checks = {}
     excess = accel_excess_mps2(written.speed_mps, dt, vehicle)
     worst_a = float(excess.max())
     k = int(np.argmax(excess))
@@ -354,11 +370,7 @@ def _checks(problem: Problem, written: Cycle, modes, achieved):
     checks["bounds_held"] = _check(
         bounds_ok, top * KMH_PER_MPS, None if v_max is None else v_max * KMH_PER_MPS, "km/h",
         f"moving speeds {lowest_moving * KMH_PER_MPS:.4g}..{top * KMH_PER_MPS:.4g} km/h{bound_text}")
-    rde_sections = {}
-    if problem.rde is not None:  # trip dynamics of the written file, by the code of `measures`
-        rde_checks, rde_sections = problem.rde.report(written)
-        checks.update(rde_checks)
-    return checks, deviations, rde_sections
+    return checks
 
 
 def _report(problem: Problem, model, outcome, unrounded: Cycle, written: Cycle, like_name):
