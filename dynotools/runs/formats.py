@@ -133,48 +133,40 @@ def write_mf4(columns, path, attachments: dict, metadata: dict) -> dict:
 
 # ------------------------------------------------------------------------------------------ CSV
 
-#: rows formatted per block (bounds the memory of a long run's export: some 10 MB a block)
-CSV_BLOCK_ROWS = 65536
-
-
-def csv_table(columns):
-    """(rows x (1 + channels) float array: ``time_s`` since the first sample, then every channel, NaN in
-    the cells of the other topic's rows; the sample counts per topic). The rows of both topics are merged
-    in log time order (a stable sort: setpoints before feedback at the same time)."""
-    start_ns = columns.start_ns or 0
-    times, blocks, counts = [], [], {}
-    for topic in CHANNEL_TOPICS:
-        t, values = _sorted_topic(columns, topic, start_ns)
-        block = np.full((len(t), 1 + len(CHANNELS)), np.nan)
-        block[:, 0] = t
-        for i, channel in enumerate(CHANNELS, start=1):
-            if channel in values:
-                block[:, i] = values[channel]
-        times.append(t)
-        blocks.append(block)
-        counts[GROUP_NAMES[topic]] = len(t)
-    order = np.argsort(np.concatenate(times), kind="stable")
-    return np.concatenate(blocks)[order], counts
-
-
-def csv_text(table) -> bytes:
-    """The rows of ``table`` as CSV lines: each number the shortest text that reads back to the same
-    double (orjson's formatting, an integral value without ``.0``), NaN an empty cell."""
-    text = orjson.dumps(np.ascontiguousarray(table), option=orjson.OPT_SERIALIZE_NUMPY)
-    text = text[2:-2].replace(b"],[", b"\n").replace(b"null", b"") + b"\n"
-    return text.replace(b".0,", b",").replace(b".0\n", b"\n")
+def _csv_rows(t, values, before: int, after: int) -> list:
+    """The CSV rows of one topic's samples (``t`` and its channels' ``values``), ``before`` and ``after``
+    empty cells around its channels: each number the shortest text that reads back to the same double
+    (orjson's formatting of the rows as JSON arrays, an integral value without ``.0``), NaN an empty cell."""
+    if not len(t):
+        return []
+    table = np.ascontiguousarray(np.column_stack([t, *values]))
+    text = orjson.dumps(table, option=orjson.OPT_SERIALIZE_NUMPY)[2:-2] + b"],["
+    if b"null" in text:
+        text = text.replace(b"null", b"")
+    text = text.replace(b".0,", b",").replace(b".0]", b"]")
+    rows = text.replace(b"],[", b"," * after + b"\n").decode().split("\n")[:-1]
+    if before:
+        rows = [row.replace(",", "," * (before + 1), 1) for row in rows]
+    return rows
 
 
 def write_csv(columns, path) -> dict:
     """Write the physical channels to ``path`` as CSV (``time_s`` plus one column per channel, units in
-    the names); returns the rows and the samples per topic written."""
-    table, counts = csv_table(columns)
-    header = ",".join(["time_s", *(c.column for c in CHANNELS)]) + "\n"
-    with open(path, "wb") as handle:
-        handle.write(header.encode())
-        for start in range(0, len(table), CSV_BLOCK_ROWS):
-            handle.write(csv_text(table[start:start + CSV_BLOCK_ROWS]))
-    return {"rows": len(table), **counts}
+    the names); the rows of both topics merged in log time order (a stable sort: a setpoint before a
+    feedback of the same time). Returns the rows and the samples per topic written."""
+    start_ns = columns.start_ns or 0
+    rows, times, counts = [], [], {}
+    for topic in CHANNEL_TOPICS:
+        t, values = _sorted_topic(columns, topic, start_ns)
+        places = [i for i, c in enumerate(CHANNELS) if c.topic == topic]   # contiguous
+        rows += _csv_rows(t, values.values(), places[0], len(CHANNELS) - places[-1] - 1)
+        times.append(t)
+        counts[GROUP_NAMES[topic]] = len(t)
+    order = np.argsort(np.concatenate(times), kind="stable").tolist()
+    header = ",".join(["time_s", *(c.column for c in CHANNELS)])
+    with open(path, "w", encoding="utf-8", newline="\n") as handle:
+        handle.write("\n".join([header, *map(rows.__getitem__, order)]) + "\n")
+    return {"rows": len(rows), **counts}
 
 
 # ------------------------------------------------------------------------------------------ CAN logs
@@ -185,13 +177,20 @@ def write_csv(columns, path) -> dict:
 LIVE_BLF_CONTAINER_BYTES = 8 * 1024
 
 
+#: zlib level of an exported BLF's containers: the fastest (python-can's default, 6, takes 0.2 s more
+#: for a 30-minute 100 Hz run, for a file 11 % smaller); any level reads the same
+EXPORT_BLF_COMPRESSION_LEVEL = 1
+
+
 def open_can_log(path, live: bool = False):
     """python-can's writer for ``path``, picked by its suffix (``can.Logger``); ``live``: for a run being
-    recorded (small BLF containers)."""
+    recorded (small BLF containers), else for an export (fast BLF compression)."""
     import can
 
-    if live and str(path).lower().endswith(".blf"):
-        return can.Logger(path, max_container_size=LIVE_BLF_CONTAINER_BYTES)
+    if str(path).lower().endswith(".blf"):
+        if live:
+            return can.Logger(path, max_container_size=LIVE_BLF_CONTAINER_BYTES)
+        return can.Logger(path, compression_level=EXPORT_BLF_COMPRESSION_LEVEL)
     return can.Logger(path)
 
 
