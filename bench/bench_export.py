@@ -230,16 +230,18 @@ def main(argv=None) -> int:
         counts = synthetic_run(log, args.minutes)
         made_s = time.perf_counter() - start
         rows = []
-        columns, _run = read_columns(log, topics=["/can/frames"])
-        messages = list(columns.can_messages())
-        del columns
         for suffix in args.formats:
             out = Path(folder) / f"export{suffix}"
             base = Path(folder) / f"baseline{suffix}"
             ours = [timed(export_run, log, out, True) for _ in range(args.repeat)]
             theirs = [timed(BASELINES.get(suffix, baseline_frames), log, base) for _ in range(args.repeat)]
-            alone = ([timed(writer_alone, messages, Path(folder) / f"alone{suffix}") for _ in range(args.repeat)]
-                     if suffix not in BASELINES else [(float("nan"), float("nan"))])
+            alone = [(float("nan"), float("nan"))]
+            if suffix not in BASELINES:     # the messages only while they are needed: a heap of 270,000
+                columns, _run = read_columns(log, topics=["/can/frames"])      # objects slows the others'
+                messages = list(columns.can_messages())                        # garbage collections
+                del columns
+                alone = [timed(writer_alone, messages, Path(folder) / f"alone{suffix}") for _ in range(args.repeat)]
+                del messages
             cli = [timed_cli(log, Path(folder) / f"cli{suffix}") for _ in range(args.repeat)] if args.cli else \
                 [(float("nan"), float("nan"))]
             rows.append({"writer_alone_s": median(w for w, _ in alone), "writer_alone_cpu_s": median(c for _, c in alone),

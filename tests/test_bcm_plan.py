@@ -83,17 +83,30 @@ def test_forecast_is_what_the_replay_then_sends(tmp_path):
         if row["run_mode"] == RunMode.STANDBY:
             continue                              # standby ends when the dyno answers: not foreseeable
         after = PlannedSetpoint(row["speed_mps"], row["accel_mps2"], row["cycle_time_s"], RunMode(row["run_mode"]),
-                                i, n_run)
+                                i, n_run, row["phase"])
         actual = rows[i + 1:i + 31]
         predicted = replay.forecast(after, len(actual))
         assert len(predicted) == len(actual)
         for p, a in zip(predicted, actual):
-            assert (int(p.mode), p.counter % 16) == (a["run_mode"], a["counter"])
+            assert (int(p.mode), p.counter % 16, p.phase) == (a["run_mode"], a["counter"], a["phase"])
             assert p.speed_mps == pytest.approx(a["speed_mps"], abs=1e-12)
             assert p.accel_mps2 == pytest.approx(a["accel_mps2"], abs=1e-12)
             assert p.cycle_time_s == pytest.approx(a["cycle_time_s"], abs=1e-12)
         checked += 1
     assert checked > 100
+
+
+def test_a_soak_is_forecast_as_a_soak_until_its_mode_changes():
+    """A soak sends standby (or stop) frames; its forecast frames are logged in the phase ``soak``, and a
+    frame of another mode in that mode's phase."""
+    cycle = Cycle("short", np.array([0.0, 5.0, 0.0]) / 3.6, 1.0)
+    replay = _Replay(None, load_profile(), cycle, ReplayOptions(), _NullRecorder(), StopRequest(), ReplayState())
+    for mode in (RunMode.STANDBY, RunMode.STOP):
+        after = PlannedSetpoint(0.0, 0.0, 2.0, mode, 7, 3, "soak")
+        assert {p.phase for p in replay.forecast(after, 5)} == {"soak"}
+    ramp = PlannedSetpoint(1.0, -1.0, 2.0, RunMode.RAMP_DOWN, 7, 3, "ramp-down")
+    phases = [p.phase for p in replay.forecast(ramp, 200)]
+    assert phases[0] == "ramp-down" and phases[-1] == "stop"
 
 
 def test_sender_bcm_on_another_interface_is_a_one_line_error():

@@ -292,7 +292,8 @@ class BcmSender:
     def send(self, k, speed_mps, accel_mps2, mode):
         """The replay's setpoint for slot ``k``: into the kernel's table; returns the next slot."""
         replay = self.replay
-        setpoint = PlannedSetpoint(speed_mps, accel_mps2, replay.cycle_time_s, mode, replay.counter, replay.n_run)
+        setpoint = PlannedSetpoint(speed_mps, accel_mps2, replay.cycle_time_s, mode, replay.counter, replay.n_run,
+                                   replay.state.phase)
         data = self._encode(setpoint)
         if self.restart_due:
             return self._start(k, setpoint, data)

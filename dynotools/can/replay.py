@@ -391,7 +391,8 @@ def _raise_priority(replay):
 @dataclass(frozen=True)
 class PlannedSetpoint:
     """One setpoint frame's content (m/s, m/s^2, s of cycle time) and the replay's state after it
-    (``n_run``: run-phase frames so far), planned for a slot ahead of time."""
+    (``n_run``: run-phase frames so far; ``phase``: the replay phase it belongs to, as logged: a soak's
+    frames carry the standby or stop run mode), planned for a slot ahead of time."""
 
     speed_mps: float
     accel_mps2: float
@@ -399,6 +400,7 @@ class PlannedSetpoint:
     mode: RunMode
     counter: int
     n_run: int
+    phase: str
 
 
 #: the replay phase whose frames carry a run mode
@@ -670,8 +672,9 @@ class _Replay:
         counter, t_cycle, n_run, speed = after.counter + 1, after.cycle_time_s, after.n_run, after.speed_mps
         mode, decel = after.mode, self.ramp_decel_mps2
 
-        def add(speed_mps, accel_mps2, frame_mode):
-            out.append(PlannedSetpoint(speed_mps, accel_mps2, t_cycle, frame_mode, counter + len(out), n_run))
+        def add(speed_mps, accel_mps2, frame_mode):     # a frame of the same mode goes on in the same phase
+            phase = after.phase if frame_mode == after.mode else PHASE_OF_MODE[frame_mode]
+            out.append(PlannedSetpoint(speed_mps, accel_mps2, t_cycle, frame_mode, counter + len(out), n_run, phase))
 
         if mode == RunMode.STANDBY:
             while len(out) < count:
@@ -713,7 +716,7 @@ class _Replay:
         modulo = self.protocol.setpoint.counter_modulo
         cycle_time_s, counter, phase = self.cycle_time_s, self.counter, self.state.phase
         if planned is not None:
-            cycle_time_s, counter, phase = planned.cycle_time_s, planned.counter, PHASE_OF_MODE[planned.mode]
+            cycle_time_s, counter, phase = planned.cycle_time_s, planned.counter, planned.phase
         message = {
             "cycle_time_s": cycle_time_s, "speed_kmh": speed_mps * KMH_PER_MPS, "speed_mps": speed_mps,
             "accel_mps2": accel_mps2, "run_mode": int(mode), "run_mode_name": mode.name.lower(),

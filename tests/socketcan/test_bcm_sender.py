@@ -174,3 +174,28 @@ def test_bcm_stream_goes_stale_when_the_replay_stalls(channel, listener, tmp_pat
     assert after["SP_CycleTime"] >= fresh[-1]["SP_CycleTime"]
     assert on_bus[-1]["SP_RunMode"] == RUN_MODE["stop"]
     assert dyno_status == 0, dyno_err
+
+
+def test_bcm_procedure_logs_its_soak_as_a_soak(channel, listener, tmp_path):
+    """A procedure (drive, soak, drive) sent by the kernel: the soak's standby frames are logged in the
+    phase ``soak``, the drives' in ``run``, and the stream stays in sequence across the steps."""
+    write_cycle(tmp_path / "short.csv", ramp_hold_ramp(top_kmh=20.0, ramp_s=4, hold_s=2))
+    procedure = tmp_path / "procedure.toml"
+    procedure.write_text('[[step]]\ndrive = "short.csv"\n\n[[step]]\nname = "key off"\nsoak_s = 4\n'
+                         'run_mode = "standby"\n\n[[step]]\ndrive = "short.csv"\n')
+    log_path = tmp_path / "bcm_procedure.mcap"
+    dyno = start_dyno_sim(channel, listener)
+    replay = subprocess.run(replay_command(procedure, channel, log_path, "--sender", "bcm"),
+                            capture_output=True, text=True, timeout=120)
+    dyno_status, _dyno_out, dyno_err = finish(dyno)
+    listener.close()
+    assert replay.returncode == 0, replay.stderr
+    assert dyno_status == 0, dyno_err
+    logged = read_mcap(log_path)[0]["/dyno/setpoint"]
+    soak = [m for m in logged if m["phase"] == "soak"]
+    assert soak and {m["run_mode"] for m in soak} == {RUN_MODE["standby"]}
+    assert {m["speed_kmh"] for m in soak} == {0.0}
+    phases = [m["phase"] for m in logged]
+    first, last = phases.index("soak"), len(phases) - 1 - phases[::-1].index("soak")
+    assert set(phases[first:last + 1]) == {"soak"}                       # one soak, unbroken
+    assert "run" in phases[:first] and "run" in phases[last + 1:]
