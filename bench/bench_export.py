@@ -5,10 +5,12 @@ at 100 Hz and the feedback at 50 Hz, each with its CAN frame encoded by the ship
 writes them (same topics, fields and frames). The baseline for each format does the same conversion
 with the libraries alone, in the same process: the mcap package's reader and ``json`` for the log, then
 python-can's writer for the frame formats, asammdf ``MDF.append``/``save`` for MF4 and ``csv`` for CSV.
-For the frame formats, python-can's writer alone (fed ready-made ``can.Message`` objects) is timed too:
-the floor of any conversion through it. ``export_run`` is timed in this process (python-can and asammdf
-imported before, once), and ``python -m dynotools export`` in a fresh process (imports included); CPU
-times next to wall times (the machine is shared: wall time also counts other processes' turns).
+For the frame formats, python-can's writer alone (fed ready-made ``can.Message`` objects, one call per
+frame) is timed too: the floor of a conversion frame by frame through it (the export writes the lines of
+the text formats in blocks, so it can go below it). ``export_run`` is timed in this process (python-can
+and asammdf imported before, once), and ``python -m dynotools export`` in a fresh process (imports
+included); CPU times next to wall times (the machine is shared: wall time also counts other processes'
+turns); every figure is the median of ``--repeat`` runs.
 
     python bench/bench_export.py [--minutes 30] [--repeat 3] [--json] [--no-cli] [--formats .blf ...]
 """
