@@ -20,6 +20,7 @@ import operator
 from array import array
 from dataclasses import dataclass
 
+from .fieldtext import FieldBlock
 from .frametext import FLAG_EXTENDED, FLAG_RX, FrameArrays, decode_base64_texts
 from .schema import EVENTS_TOPIC, FEEDBACK_TOPIC, FRAMES_TOPIC, SETPOINT_TOPIC
 
@@ -100,13 +101,18 @@ class RunColumns:
         self.events = []
 
     def add(self, topic: str, log_times_ns, messages) -> None:
-        """Add a batch of messages of ``topic`` (a sink of :func:`dynotools.runs.read_run`); the frames
-        as dicts or as one :class:`~dynotools.runs.frametext.FrameArrays`."""
+        """Add a batch of messages of ``topic`` (a sink of :func:`dynotools.runs.read_run`): dicts, or
+        the frames as one :class:`~dynotools.runs.frametext.FrameArrays`, or a channel topic's fields
+        (:func:`channel_fields`) as one :class:`~dynotools.runs.fieldtext.FieldBlock`."""
         if topic == FRAMES_TOPIC:
             self._add_frames(log_times_ns, messages)
         elif topic in self.times:
             self.times[topic].extend(log_times_ns)
             channels = self._by_topic[topic]
+            if isinstance(messages, FieldBlock):        # the fields of channel_fields(topic), in order
+                for j, channel in enumerate(channels):
+                    self.values[channel].frombytes(messages.values[:, j].tobytes())
+                return
             block = self._field_block(channels, messages) if len(messages) >= 16 else None
             if block is not None:
                 for j, channel in enumerate(channels):
@@ -286,5 +292,11 @@ def read_columns(path, topics=None) -> tuple:
     from .reader import read_run
 
     columns = RunColumns()
-    run = read_run(path, sink=columns.add, topics=topics, frame_arrays=True)
+    fields = {topic: channel_fields(topic) for topic in CHANNEL_TOPICS}
+    run = read_run(path, sink=columns.add, topics=topics, frame_arrays=True, field_arrays=fields)
     return columns, run
+
+
+def channel_fields(topic: str) -> tuple:
+    """The message fields of ``topic``'s channels, in the order of :data:`CHANNELS`."""
+    return tuple(channel.field for channel in CHANNELS if channel.topic == topic)

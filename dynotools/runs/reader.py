@@ -16,6 +16,7 @@ from mcap.opcode import Opcode
 from mcap.stream_reader import get_chunk_data_stream
 
 from ..errors import InputError
+from .fieldtext import STRING_FIELDS as _STRING_FIELDS, decode_field_block
 from .schema import (EVENTS_TOPIC, FEEDBACK_TOPIC, FRAMES_TOPIC, METADATA_NAME, PROCEDURE_EVENTS_TOPIC,
                      SETPOINT_TOPIC, SUMMARY_METADATA_NAME, TOPIC_SCHEMAS, decode_values)
 
@@ -73,7 +74,7 @@ def unfinished_logs(path) -> list:
     return sorted(found, key=lambda p: p.stat().st_mtime)
 
 
-def read_run(path, sink=None, topics=None, frame_arrays: bool = False) -> RunLog:
+def read_run(path, sink=None, topics=None, frame_arrays: bool = False, field_arrays=None) -> RunLog:
     """Read a replay's MCAP file (records decoded by the mcap package's record classes).
 
     ``sink``: called as ``sink(topic, log_times_ns, messages)`` with each batch of messages of the replay
@@ -83,6 +84,8 @@ def read_run(path, sink=None, topics=None, frame_arrays: bool = False) -> RunLog
     others are passed over undecoded. ``frame_arrays`` (with a ``sink``): ``/can/frames`` batches may
     come as one :class:`~dynotools.runs.frametext.FrameArrays` instead of a list of dicts (the texts in
     the recorder's layout are then parsed with numpy, see :mod:`dynotools.runs.frametext`).
+    ``field_arrays`` (with a ``sink``): {topic: field names}; a batch of such a topic may come as one
+    :class:`~dynotools.runs.fieldtext.FieldBlock` of those fields instead of a list of dicts.
 
     A file cut short (a crashed or killed run, a disk that filled up, an interrupted copy) is read up
     to its last complete record: every message before the cut is given back, and
@@ -96,7 +99,9 @@ def read_run(path, sink=None, topics=None, frame_arrays: bool = False) -> RunLog
             size = os.fstat(handle.fileno()).st_size
             readable = _complete_prefix(handle, size, path)
             wanted = set(TOPIC_SCHEMAS if topics is None else topics)
-            _read_records(run, handle, readable, sink or _collect(run), wanted, frame_arrays and sink is not None)
+            arrays = sink is not None
+            _read_records(run, handle, readable, sink or _collect(run), wanted, frame_arrays and arrays,
+                          field_arrays if arrays else None)
     except FileNotFoundError:
         unfinished = unfinished_logs(path)
         hint = f" (the unfinished log of a run that did not end is {unfinished[-1]})" if unfinished else ""
@@ -174,8 +179,8 @@ def _top_records(handle, limit: int):
         pos += length
 
 
-def _read_records(run, handle, limit, sink, wanted, frame_arrays=False) -> None:
-    reading = _Reading(run, sink, wanted, frame_arrays)
+def _read_records(run, handle, limit, sink, wanted, frame_arrays=False, field_arrays=None) -> None:
+    reading = _Reading(run, sink, wanted, frame_arrays, field_arrays)
     chunk, indexes = None, []     # a chunk waits for the message indexes that follow it
     for opcode, content in _top_records(handle, limit):
         if opcode == Opcode.MESSAGE_INDEX:
@@ -217,8 +222,9 @@ class _Reading:
     their message indexes (:func:`_frame_batch`); a chunk without index, or one that holds other records
     than messages (schemas, channels), is read record by record (:func:`_read_chunk`)."""
 
-    def __init__(self, run, sink, wanted, frame_arrays):
+    def __init__(self, run, sink, wanted, frame_arrays, field_arrays=None):
         self.run, self.sink, self.wanted, self.frame_arrays = run, sink, wanted, frame_arrays
+        self.field_arrays = field_arrays or {}
         self.schemas, self.channels = {}, {}
         self.batch, self.batch_bytes = [], 0
 
@@ -277,6 +283,12 @@ class _Reading:
                 continue
             time_list = times.tolist()
             datas = _slices(framed.data, starts, sizes)
+            fields = self.field_arrays.get(channel.topic)
+            if fields and channel.message_encoding == "json":
+                block = decode_field_block(datas, fields)
+                if block is not None:
+                    self.sink(channel.topic, time_list, block)
+                    continue
             self.sink(channel.topic, time_list, _decode_messages(self.run, channel, time_list, datas))
 
     def decode_frames(self, channel, framed, times, starts, sizes):
@@ -473,9 +485,8 @@ REQUIRED_FIELDS = {
     SETPOINT_TOPIC: ("scheduled_s", "sent_s"),
     FEEDBACK_TOPIC: ("cycle_time_s", "speed_mps"),
 }
-#: fields that, when present, must be strings (they are matched against names and prefixes)
-_STRING_FIELDS = ("phase", "direction", "message")
-#: the one of them each topic's messages carry
+#: the one of the string fields (:data:`dynotools.runs.fieldtext.STRING_FIELDS`: matched against names and
+#: prefixes) each topic's messages carry
 _STRING_FIELD_OF = {SETPOINT_TOPIC: "phase", FEEDBACK_TOPIC: "phase", FRAMES_TOPIC: "direction",
                     EVENTS_TOPIC: "message"}
 
