@@ -31,7 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common import machine, today  # noqa: E402
+from common import machine, machine_speed_s, today  # noqa: E402
 
 SETPOINT_RATE_HZ = 100.0
 FEEDBACK_EVERY = 2          # one feedback frame per two setpoints: 50 Hz, the profile's 20 ms
@@ -226,6 +226,7 @@ def main(argv=None) -> int:
     from dynotools.runs.columns import read_columns
     from dynotools.runs.export import export_run
 
+    witness_before = machine_speed_s()
     with tempfile.TemporaryDirectory(prefix="bench-export-") as folder:
         log = Path(folder) / "run.mcap"
         start = time.perf_counter()
@@ -253,14 +254,17 @@ def main(argv=None) -> int:
                          "export_bytes": out.stat().st_size, "baseline_bytes": base.stat().st_size})
         log_bytes = log.stat().st_size
         load = os.getloadavg()[0]
+    witness = (witness_before, machine_speed_s())
     report = {"date": today(), "machine": machine(), "load_average_1min": load, "minutes": args.minutes,
-              "counts": counts, "log_written_s": made_s, "log_bytes": log_bytes, "rows": rows}
+              "counts": counts, "log_written_s": made_s, "log_bytes": log_bytes, "rows": rows,
+              "machine_speed_witness_s": witness}
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
     print(f"{today()}  {machine()}")
     print(f"log: {args.minutes:g} min, {counts}, {log_bytes / 1e6:.1f} MB, written by the recorder in {made_s:.1f} s; "
-          f"load average {load:.1f} at the end (1 min)")
+          f"load average {load:.1f} at the end (1 min); machine speed witness (bench/common.py machine_speed_s) "
+          f"{witness[0]:.3f} s before, {witness[1]:.3f} s after")
     print("| format | export wall s | export CPU s | CLI process wall / CPU s | baseline wall s | baseline CPU s "
           "| python-can writer alone wall / CPU s | export MB | baseline MB |")
     print("|---|---|---|---|---|---|---|---|---|")

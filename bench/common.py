@@ -37,3 +37,18 @@ def median_time(func, repeat: int = 7, warmup: int = 1) -> tuple[float, list[flo
         func()
         runs.append(time.perf_counter() - start)
     return statistics.median(runs), runs
+
+
+def machine_speed_s(repeat: int = 5) -> float:
+    """Median wall time in s of a fixed pure-Python workload (a sum over 3 million squares): a witness of
+    how fast this shared machine runs at the time of a benchmark (its speed drifts by up to 2x over a day).
+    Absolute figures of two runs compare only together with their witnesses."""
+    import statistics
+    import time
+
+    runs = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        sum(i * i for i in range(3_000_000))
+        runs.append(time.perf_counter() - start)
+    return statistics.median(runs)
