@@ -131,8 +131,11 @@ def test_page_follows_the_replay_and_shows_the_excursion_of_a_lagging_dyno(tmp_p
     server = DriverAidServer(cycle, port=0)
     outcome = {}
     # the dyno's feedback 0.5 s late at speedup 4: the measured speed is 2 s of cycle behind, 5 km/h
-    # below the target on the ramps, 3 km/h below the band; the supervision is set not to abort on it
-    options = ReplayOptions(speedup=4.0, supervision=SupervisionLimits(speed_error_kmh=40.0))
+    # below the target on the ramps, 3 km/h below the band; the supervision is set not to abort on it.
+    # The replay shares this process with the page's server and the simulated dyno: a feedback timeout
+    # of 1 s (not 0.2 s) keeps a stall of a loaded machine from aborting a test of the page
+    options = ReplayOptions(speedup=4.0, supervision=SupervisionLimits(speed_error_kmh=40.0),
+                            feedback_timeout_s=1.0)
     try:
         with HeadlessChromium(server.url) as browser:
             browser.wait_for("window.driverAid && driverAid.connected && driverAid.frames > 2")
