@@ -21,7 +21,7 @@ from array import array
 from dataclasses import dataclass
 
 from .fieldtext import FieldBlock
-from .frametext import FLAG_EXTENDED, FLAG_RX, FrameArrays, decode_base64_texts
+from .frametext import CLASSIC_MAX_BYTES, FLAG_EXTENDED, FLAG_RX, FrameArrays, decode_base64_texts
 from .schema import EVENTS_TOPIC, FEEDBACK_TOPIC, FRAMES_TOPIC, SETPOINT_TOPIC
 
 NAN = math.nan
@@ -110,10 +110,9 @@ class RunColumns:
             self.times[topic].extend(log_times_ns)
             channels = self._by_topic[topic]
             if isinstance(messages, FieldBlock):        # the fields of channel_fields(topic), in order
-                for j, channel in enumerate(channels):
-                    self.values[channel].frombytes(messages.values[:, j].tobytes())
-                return
-            block = self._field_block(channels, messages) if len(messages) >= 16 else None
+                block = messages.values
+            else:
+                block = self._field_block(channels, messages) if len(messages) >= 16 else None
             if block is not None:
                 for j, channel in enumerate(channels):
                     self.values[channel].frombytes(block[:, j].tobytes())
@@ -258,7 +257,7 @@ class SortedFrames:
         no = itertools.repeat(False)
         return map(can.Message, self.timestamps_s[part].tolist(), self.ids[part].tolist(),
                    self.extended[part].tolist(), no, no, itertools.repeat(0), self.lengths[part].tolist(),
-                   self.datas[part], (self.lengths[part] > 8).tolist(), self.rx[part].tolist())
+                   self.datas[part], (self.lengths[part] > CLASSIC_MAX_BYTES).tolist(), self.rx[part].tolist())
 
 
 def _split(data: bytearray, lengths) -> list:
@@ -283,7 +282,7 @@ def can_message(log_time_ns: int, message: dict):
     data = base64.b64decode(message.get("data", ""))
     return can.Message(timestamp=log_time_ns / 1e9, arbitration_id=int(message.get("id", 0)),
                        is_extended_id=bool(message.get("is_extended_id")), is_rx=message.get("direction") == "rx",
-                       dlc=len(data), data=data, channel=0, is_fd=len(data) > 8)
+                       dlc=len(data), data=data, channel=0, is_fd=len(data) > CLASSIC_MAX_BYTES)
 
 
 def read_columns(path, topics=None) -> tuple:

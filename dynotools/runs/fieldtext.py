@@ -3,8 +3,8 @@
 An export wants a few numbers of each message, not a dict per message: msgspec decodes the batch's JSON
 array into structs that hold only the wanted fields (every other key is skipped unread), typed ``float``
 or ``bool`` (a JSON integer reads as a float), and the numbers are gathered into a messages x fields
-array by ``numpy.fromiter``, a field at a time. Every key in :data:`STRING_FIELDS` that a message has must be a string, as
-the reader requires of every message.
+array by ``numpy.fromiter``, a field at a time. Every key in :data:`STRING_FIELDS` that a message has
+must be a string, as the reader requires of every message.
 
 Anything else (a message without one of the fields, a ``null``, ``NaN``, a string where a number belongs,
 text that is not JSON) gives None, and the caller decodes the batch as JSON objects: the same values, or

@@ -25,6 +25,7 @@ import numpy as np
 import orjson
 
 from .columns import CHANNEL_TOPICS, CHANNELS, FLAG_EXTENDED, FLAG_RX
+from .frametext import CLASSIC_MAX_BYTES
 from .schema import DBC_ATTACHMENT
 
 #: suffixes whose files hold the raw frames only, written by python-can
@@ -88,7 +89,7 @@ def can_data_frames(columns, start_ns: int):
     records["CAN_DataFrame.Dir"] = 1 - (flags & FLAG_RX)       # MDF: 0 rx, 1 tx
     records["CAN_DataFrame.DataLength"] = lengths
     records["CAN_DataFrame.DLC"] = _DLC_OF_LENGTH[lengths]
-    records["CAN_DataFrame.EDL"] = lengths > 8
+    records["CAN_DataFrame.EDL"] = lengths > CLASSIC_MAX_BYTES
     data = np.frombuffer(bytes(columns.frame_data), dtype=np.uint8)
     if n and (lengths == lengths[0]).all():
         records["CAN_DataFrame.DataBytes"][:, :lengths[0]] = data.reshape(n, int(lengths[0]))
@@ -198,12 +199,17 @@ def write_can_log(columns, path) -> dict:
     """Write every frame to ``path`` with python-can's writer for its suffix; timestamps in s since the
     Unix epoch. The text formats' lines between the first frame and the end are formatted in blocks in
     the writer's layout (:mod:`.textlogs`)."""
-    from .textlogs import write_text_log
+    from .textlogs import BLOCKS, write_text_log
 
+    suffix = Path(path).suffix.lower()
     writer = open_can_log(path)
     try:
-        if columns.frame_count:
-            write_text_log(writer, columns.sorted_frames(), Path(path).suffix.lower())
+        frames = columns.sorted_frames()
+        if len(frames) and suffix in BLOCKS and int(frames.lengths.max()) <= CLASSIC_MAX_BYTES:
+            write_text_log(writer, frames, BLOCKS[suffix])
+        else:       # BLF, or CAN FD frames in a text format: python-can's writer frame by frame
+            for message in frames.messages():
+                writer.on_message_received(message)
     finally:
         writer.stop()
     return {"frames": columns.frame_count}

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 FLAG_RX, FLAG_EXTENDED = 1, 2
+#: the most data bytes of a classic CAN frame: a frame with more is a CAN FD frame
+CLASSIC_MAX_BYTES = 8
 
 _ALPHABET = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/"
 

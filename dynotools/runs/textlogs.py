@@ -15,8 +15,8 @@ frames between in blocks here, in the writer's own line layout:
 The numbers are formatted by Python's own ``%`` formatting (the same correctly rounded digits as
 ``str.format``), over the same float arithmetic as the writers do, and the lines are written through the
 writer's file. ``tests/test_exports.py`` checks that a file equals python-can's writing of the same
-frames one by one, byte for byte. Classic CAN data frames only (the exports of a dynotools log): a frame
-longer than 8 bytes sends the whole file back to the writer, frame by frame.
+frames one by one, byte for byte. Classic CAN data frames only (the exports of a dynotools log): with a
+CAN FD frame the caller leaves the whole file to the writer, frame by frame.
 """
 
 from __future__ import annotations
@@ -92,16 +92,11 @@ def candump_block(frames, start: int, stop: int, first_s: float) -> str:
 BLOCKS = {".asc": asc_block, ".trc": trc_block, ".log": candump_block}
 
 
-def write_text_log(writer, frames, suffix: str) -> None:
-    """Write ``frames`` (:class:`~dynotools.runs.columns.SortedFrames`) with python-can's ``writer`` for
-    ``suffix``: the first frame through the writer (its header), the others in blocks through its file.
-    Frames in time order with non-decreasing timestamps, as :class:`SortedFrames` are."""
+def write_text_log(writer, frames, block) -> None:
+    """Write ``frames`` (:class:`~dynotools.runs.columns.SortedFrames`, at least one, classic CAN, in time
+    order) with python-can's text ``writer``: the first frame through the writer (its header), the others
+    formatted by ``block`` (one of :data:`BLOCKS`, the writer's format) through its file."""
     n = len(frames)
-    block = BLOCKS.get(suffix)
-    if block is None or not n or int(frames.lengths.max()) > 8:
-        for message in frames.messages():
-            writer.on_message_received(message)
-        return
     writer.on_message_received(next(frames.messages(0, 1)))
     first_s = float(frames.timestamps_s[0])
     for start in range(1, n, BLOCK_FRAMES):
