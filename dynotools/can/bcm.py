@@ -430,7 +430,7 @@ class BcmSender:
 
     def finish(self) -> None:
         """End the stream: the ring holds nothing after the last committed frame but its stale copies;
-        wait (taking feedback) until that frame has left, then TX_DELETE."""
+        wait (taking feedback) until that frame has left, then TX_DELETE, then log the echoes still due."""
         if self.closed or self.last_committed is None or not self.bcm.active:
             return
         first = self._kernel_next(self.last_committed)
@@ -447,6 +447,11 @@ class BcmSender:
             self.bcm.delete()
         except OSError as err:
             self.replay._bus_failed(f"CAN broadcast manager TX_DELETE failed on {self.channel}: {err}")
+            return
+        # a stale copy the kernel sent before the delete (this process was held up past the last frame)
+        # is in the log too: its echo is read once the kernel can send nothing more
+        self.replay._wait(time.perf_counter() + self.period_s)
+        self._read_echoes()
 
     def close(self) -> None:
         if self.closed:

@@ -66,6 +66,16 @@ def describe_break(on_bus, log_path):
     return "\n".join(rows + event_texts(topics, min_level=3))
 
 
+def feedback_gaps(log_path):
+    """The longest gaps between the feedback frames the replay logged, and its warnings (a failure's
+    context: did the dyno go quiet, or this process?)."""
+    topics = read_mcap(log_path)[0]
+    times = [m["_log_time"] / 1e9 for m in topics.get("/can/frames", []) if m["direction"] == "rx"]
+    gaps = sorted(((b - a, a - times[0]) for a, b in zip(times, times[1:])), reverse=True)[:3]
+    return "".join(f"\nrx gap {gap:.3f} s at {at:.3f} s" for gap, at in gaps) + "".join(
+        f"\n{text}" for text in event_texts(topics, min_level=2))
+
+
 def test_bcm_replay_against_dyno_sim(channel, listener, tmp_path):
     speeds = ramp_hold_ramp()
     cycle_path = write_cycle(tmp_path / "short.csv", speeds)
@@ -81,7 +91,7 @@ def test_bcm_replay_against_dyno_sim(channel, listener, tmp_path):
     assert dyno_status == 0, dyno_err
     summary = json.loads(replay.stdout)
     dyno_summary = json.loads(dyno_out)
-    on_bus = listener.setpoints()
+    on_bus = all_on_bus = listener.setpoints()
     assert all(checksum_ok(SETPOINT.frame_id, s["raw"]) for s in on_bus)
     # after the last stop frame the stream may end on a stale copy of it (the end of the stream is written
     # with one frame to spare)
@@ -103,11 +113,11 @@ def test_bcm_replay_against_dyno_sim(channel, listener, tmp_path):
     assert periods[len(periods) // 2] == pytest.approx(1 / RATE_HZ, rel=0.05)
     assert periods[0] > 0.5 / RATE_HZ        # never two frames in one slot
 
-    # the log says what the kernel sent, in order
+    # the log says what the kernel sent, in order, the stale copies at the end included
     topics, metadata, _ = read_mcap(log_path)
     assert json.loads(metadata["dynotools"]["options"])["sender"] == "bcm"
     tx = [base64.b64decode(f["data"]) for f in topics["/can/frames"] if f["direction"] == "tx"]
-    assert tx == [s["raw"] for s in on_bus]
+    assert tx == [s["raw"] for s in all_on_bus]
     logged = topics["/dyno/setpoint"]
     assert [m["counter"] for m in logged] == [s["SP_AliveCounter"] for s in on_bus]
     # sent_s is the kernel time planned for the frame: within a few ms of when it crossed the bus
@@ -185,11 +195,12 @@ def test_bcm_procedure_logs_its_soak_as_a_soak(channel, listener, tmp_path):
                          'run_mode = "standby"\n\n[[step]]\ndrive = "short.csv"\n')
     log_path = tmp_path / "bcm_procedure.mcap"
     dyno = start_dyno_sim(channel, listener)
-    replay = subprocess.run(replay_command(procedure, channel, log_path, "--sender", "bcm"),
+    # a generous watchdog: the test is about the phases logged, and the guest shares a loaded machine
+    replay = subprocess.run(replay_command(procedure, channel, log_path, "--sender", "bcm", feedback_timeout_s=3.0),
                             capture_output=True, text=True, timeout=120)
     dyno_status, _dyno_out, dyno_err = finish(dyno)
     listener.close()
-    assert replay.returncode == 0, replay.stderr
+    assert replay.returncode == 0, replay.stderr + feedback_gaps(log_path)
     assert dyno_status == 0, dyno_err
     logged = read_mcap(log_path)[0]["/dyno/setpoint"]
     soak = [m for m in logged if m["phase"] == "soak"]
