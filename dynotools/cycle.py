@@ -371,15 +371,7 @@ def parse_route_text(text: str, path: str = "<string>"):
             continue
         if len(row) != 2:
             _fail(path, line_no, f"expected 2 values (distance_m, grade_pct), got {len(row)}")
-        values = []
-        for cell, col in zip(row, ("distance_m", "grade_pct")):
-            try:
-                value = float(cell)
-            except ValueError:
-                _fail(path, line_no, f"{col}: {cell.strip()!r} is not a number")
-            if not math.isfinite(value):
-                _fail(path, line_no, f"{col}: {cell.strip()} is not a finite number")
-            values.append(value)
+        values = [_number(cell, col, path, line_no) for cell, col in zip(row, ("distance_m", "grade_pct"))]
         if distance and values[0] <= distance[-1]:
             _fail(path, line_no, f"distance_m: {values[0]:g} does not increase")
         if not distance and values[0] != 0.0:

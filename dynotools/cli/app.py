@@ -213,6 +213,18 @@ def echo_json(obj) -> None:
     click.echo(json.dumps(_finite(obj), indent=2))
 
 
+def echo_report(report, format_text, as_json, written=()) -> None:
+    """The report as JSON, or as text (``format_text(report)``) and a line per file written: ``written``
+    holds (label, path) pairs, a None path is left out."""
+    if as_json:
+        echo_json(report)
+        return
+    click.echo(format_text(report))
+    for label, path in written:
+        if path:
+            click.echo(f"{label}: {path}")
+
+
 def _finite(obj):
     if isinstance(obj, float):
         return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None

@@ -12,7 +12,7 @@ from ..cycle import load_cycle, save_cycle
 from ..errors import InputError, NotFeasible
 from ..fmu import COMMUNICATION_STEP_S
 from ..vehicle import load_vehicle
-from .app import echo_json, format_table, json_option, main, vehicle_option
+from .app import echo_json, echo_report, format_table, json_option, main, vehicle_option
 from .cyclefiles import cycle_file_options
 
 
@@ -141,14 +141,7 @@ def simulate_command(cycle_spec, vehicle_spec, fmu, variable_map, params, step_s
                                     title=f"{cycle.name} driven by {vehicle.name} ({result.fmu_name})",
                                     assessment=report), plot_path)
         report["plot"] = str(plot_path)
-    if as_json:
-        echo_json(report)
-    else:
-        click.echo(format_simulation_report(report))
-        if output:
-            click.echo(f"driven trace: {output}")
-        if plot_path:
-            click.echo(f"figure: {plot_path}")
+    echo_report(report, format_simulation_report, as_json, [("driven trace", output), ("figure", plot_path)])
     if check and not report["verdict"]["feasible"]:
         reasons = report["verdict"]["reasons"]
         limit_reasons = report["verdict"].get("limit_reasons") or []

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import InputError
-from .app import echo_json, json_option, main
+from .app import echo_json, echo_report, json_option, main
 from .cyclefiles import cycle_file_options
 
 
@@ -102,17 +102,7 @@ def compare_command(log, target_spec, vehicle_spec, plot_path, profile_spec, dbc
                                                    profile=profile_spec, dbc=dbc_path)
     _plot(plot_path, target, driven, f"{Path(log).name}: target {target.name} and measured speed",
           report["drive_quality"])
-    _echo_report(report, format_target_comparison, plot_path, as_json)
-
-
-def _echo_report(report, format_text, plot_path, as_json):
-    """The report as JSON, or as text (``format_text(report)``) and where the plot went."""
-    if as_json:
-        echo_json(report)
-    else:
-        click.echo(format_text(report))
-        if plot_path:
-            click.echo(f"plot: {plot_path}")
+    echo_report(report, format_target_comparison, as_json, [("plot", plot_path)])
 
 
 def _plot(plot_path, target, driven, title, assessment):
@@ -132,4 +122,4 @@ def _compare_log(log, vehicle_spec, plot_path, profile_spec, as_json):
     if plot_path:
         target, driven, _ = run_traces(run)
         _plot(plot_path, target, driven, f"{Path(log).name}: target and measured speed", report["drive_quality"])
-    _echo_report(report, format_comparison, plot_path, as_json)
+    echo_report(report, format_comparison, as_json, [("plot", plot_path)])
