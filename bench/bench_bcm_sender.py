@@ -23,10 +23,8 @@ markdown rows for BENCHMARKS.md:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -37,7 +35,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests" / "socketcan"))
 
-from bench_socketcan import (CHANNEL, FEEDBACK_ID, FEEDBACK_TIMEOUT_S, Listener, dynotools,  # noqa: E402
+from bench_socketcan import (FEEDBACK_ID, Listener, replay_against_dyno_sim,  # noqa: E402
                              read_setpoints, run_bcm_case, write_cycle)
 from common import machine, today  # noqa: E402
 
@@ -69,25 +67,7 @@ def run_case(sender: str, rate_hz: float, duration_s: float, folder: Path, index
     cycle = write_cycle(folder / f"bench_{duration_s:g}s.csv", duration_s)
     log = folder / f"{sender}_{index}.mcap"
     listener = CountingListener()
-    dyno = subprocess.Popen(dynotools("dyno-sim", "--interface", "socketcan", "--channel", CHANNEL, "--once",
-                                      "--duration-s", duration_s + 120, "--json"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        if not listener.feedback_seen.wait(120):
-            raise RuntimeError("dyno-sim sent no feedback within 120 s")
-        replay = subprocess.run(dynotools("replay", cycle, "--interface", "socketcan", "--channel", CHANNEL,
-                                          "--rate-hz", rate_hz, "--feedback-timeout-s", FEEDBACK_TIMEOUT_S,
-                                          "--sender", sender, "--log", log, "--json", "--no-progress"),
-                                capture_output=True, text=True, timeout=duration_s + 120)
-        dyno.communicate(timeout=60)
-    finally:
-        if dyno.poll() is None:
-            dyno.kill()
-            dyno.communicate()
-        listener.close()
-    if not replay.stdout.strip():
-        raise RuntimeError(f"replay --sender {sender} exited {replay.returncode}: {replay.stderr.strip()}")
-    summary = json.loads(replay.stdout)
+    summary = replay_against_dyno_sim(listener, cycle, rate_hz, duration_s, log, "--sender", sender)
     periods_ms = np.diff(listener.stamps) * 1e3
     run_sent_s = [m["sent_s"] for m in read_setpoints(log) if m["phase"] == "run"]
     return {

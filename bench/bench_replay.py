@@ -37,14 +37,13 @@ from dynotools.can.session import make_fmu_model, replay_cycle
 from dynotools.cycle import Cycle
 from dynotools.vehicle import load_vehicle
 
+from common import trapezoid_speeds_kmh
+
 
 def bench_cycle(duration_s: float) -> Cycle:
-    """0 -> 50 km/h -> 0 over ``duration_s`` (1 s grid), a smooth trapezoid."""
-    n = int(duration_s) + 1
-    t = np.arange(n, dtype=float)
-    ramp = max(2.0, duration_s / 5)
-    v = np.minimum.reduce([t / ramp, np.ones(n), (duration_s - t) / ramp]) * 50 / 3.6
-    return Cycle(f"bench_{int(duration_s)}s", np.clip(v, 0, None), 1.0)
+    """0 -> 50 km/h -> 0 over ``duration_s`` (1 s grid), a trapezoid (:func:`common.trapezoid_speeds_kmh`)."""
+    _, v_kmh = trapezoid_speeds_kmh(duration_s)
+    return Cycle(f"bench_{int(duration_s)}s", v_kmh / 3.6, 1.0)
 
 
 class FrameCounter:

@@ -48,7 +48,7 @@ REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(REPO / "tests" / "socketcan"))
 
-from common import machine, today  # noqa: E402
+from common import machine, today, trapezoid_speeds_kmh  # noqa: E402
 
 CHANNEL = "vcan0"
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
@@ -97,11 +97,8 @@ class Listener:
 
 
 def write_cycle(path: Path, duration_s: float) -> Path:
-    """0 -> 50 km/h -> 0 over ``duration_s`` (1 s grid), a trapezoid (as bench/bench_replay.py)."""
-    n = int(duration_s) + 1
-    t = np.arange(n, dtype=float)
-    ramp = max(2.0, duration_s / 5)
-    v_kmh = np.clip(np.minimum.reduce([t / ramp, np.ones(n), (duration_s - t) / ramp]), 0, None) * 50
+    """0 -> 50 km/h -> 0 over ``duration_s`` (1 s grid), a trapezoid (:func:`common.trapezoid_speeds_kmh`)."""
+    t, v_kmh = trapezoid_speeds_kmh(duration_s)
     path.write_text("time_s,speed_kmh\n" + "".join(f"{ti:g},{vi:.3f}\n" for ti, vi in zip(t, v_kmh)))
     return path
 
@@ -124,9 +121,9 @@ def read_setpoints(path):
                 for _, _, message in make_reader(stream).iter_messages(topics=["/dyno/setpoint"])]
 
 
-def run_replay_case(rate_hz: float, duration_s: float, folder: Path) -> dict:
-    cycle = write_cycle(folder / f"bench_{duration_s:g}s.csv", duration_s)
-    listener = Listener()
+def replay_against_dyno_sim(listener, cycle, rate_hz: float, duration_s: float, log, *options) -> dict:
+    """``replay`` of ``cycle`` against ``dyno-sim --once``, two processes on the channel, once ``listener``
+    has seen the dyno's feedback; the replay's JSON summary (a RuntimeError if it printed none)."""
     dyno = subprocess.Popen(dynotools("dyno-sim", "--interface", "socketcan", "--channel", CHANNEL, "--once",
                                       "--duration-s", duration_s + 120, "--json"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -135,7 +132,7 @@ def run_replay_case(rate_hz: float, duration_s: float, folder: Path) -> dict:
             raise RuntimeError("dyno-sim sent no feedback within 120 s")
         replay = subprocess.run(dynotools("replay", cycle, "--interface", "socketcan", "--channel", CHANNEL,
                                           "--rate-hz", rate_hz, "--feedback-timeout-s", FEEDBACK_TIMEOUT_S,
-                                          "--log", folder / f"bench_{rate_hz:g}.mcap", "--json", "--no-progress"),
+                                          "--log", log, "--json", "--no-progress", *options),
                                 capture_output=True, text=True, timeout=duration_s + 120)
         dyno.communicate(timeout=60)
     finally:
@@ -144,10 +141,18 @@ def run_replay_case(rate_hz: float, duration_s: float, folder: Path) -> dict:
             dyno.communicate()
         listener.close()
     if not replay.stdout.strip():
-        raise RuntimeError(f"replay exited {replay.returncode}: {replay.stderr.strip()}")
-    summary = json.loads(replay.stdout)
+        raise RuntimeError(f"replay {' '.join(map(str, options))} exited {replay.returncode}: "
+                           f"{replay.stderr.strip()}")
+    return json.loads(replay.stdout)
+
+
+def run_replay_case(rate_hz: float, duration_s: float, folder: Path) -> dict:
+    cycle = write_cycle(folder / f"bench_{duration_s:g}s.csv", duration_s)
+    listener = Listener()
+    log = folder / f"bench_{rate_hz:g}.mcap"
+    summary = replay_against_dyno_sim(listener, cycle, rate_hz, duration_s, log)
     timing = summary["timing"]
-    run_sent_s = [m["sent_s"] for m in read_setpoints(folder / f"bench_{rate_hz:g}.mcap") if m["phase"] == "run"]
+    run_sent_s = [m["sent_s"] for m in read_setpoints(log) if m["phase"] == "run"]
     bus_periods = np.diff(listener.stamps)
     _, bus_p99, bus_max = percentiles_ms(bus_periods)
     return {

@@ -52,3 +52,18 @@ def machine_speed_s(repeat: int = 5) -> float:
         sum(i * i for i in range(3_000_000))
         runs.append(time.perf_counter() - start)
     return statistics.median(runs)
+
+
+#: the steepest ramp of :func:`trapezoid_speeds_kmh`, m/s^2: one every vehicle profile can follow
+TRAPEZOID_ACCEL_MPS2 = 2.0
+
+
+def trapezoid_speeds_kmh(duration_s: float, top_kmh: float = 50.0):
+    """(time s, speed km/h) on a 1 s grid: 0 -> ``top_kmh`` -> 0 over ``duration_s``, ramps a fifth of it
+    but at most :data:`TRAPEZOID_ACCEL_MPS2` (a short run does not reach the top)."""
+    import numpy as np
+
+    n = int(duration_s) + 1
+    t = np.arange(n, dtype=float)
+    ramp_s = max(top_kmh / 3.6 / TRAPEZOID_ACCEL_MPS2, duration_s / 5)
+    return t, np.clip(np.minimum.reduce([t / ramp_s, np.ones(n), (duration_s - t) / ramp_s]), 0, None) * top_kmh
