@@ -211,62 +211,52 @@ def _rows(text, path):
         yield reader.line_num, row
 
 
-def parse_coastdown_text(text: str, path: str = "<string>") -> Coastdown:
-    """Parse coastdown CSV text (format in the module docstring); errors name path, line and column."""
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    if "\x00" in text:
-        _fail(path, text[:text.index("\x00")].count("\n") + 1, None, "NUL byte: not a text CSV file")
-    header = speed_col = None
-    runs: dict = {}
-    order: list = []
-    last_key = None
-    for line_no, row in _rows(text, path):
-        if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
-            continue
-        if header is None:
-            header, speed_col = _header(row, path, line_no)
-            continue
-        if len(row) != len(header):
-            _fail(path, line_no, None, f"expected {len(header)} values ({','.join(header)}), got {len(row)}")
-        cells = dict(zip(header, row))
-        t = _number(cells["time_s"], path, line_no, "time_s")
-        v = _number(cells[speed_col], path, line_no, speed_col)
-        if v < 0:
-            _fail(path, line_no, speed_col, f"negative speed {v:g}")
-        speed_mps = v * _SPEED_COLUMNS[speed_col]
-        if speed_mps * KMH_PER_MPS > 500.0:
-            _fail(path, line_no, speed_col, f"speed {v:g} is above 500 km/h")
-        run = cells.get("run", "1").strip()
-        if not run:
-            _fail(path, line_no, "run", "empty value (a run label, e.g. 1)")
-        direction = cells.get("direction", "a").strip().lower()
-        if direction not in DIRECTIONS:
-            _fail(path, line_no, "direction", f"{cells['direction'].strip()!r}: expected 'a' or 'b' "
-                  "(the two directions of the track)")
-        if run not in runs:
-            runs[run] = {"direction": direction, "t": [], "v": [], "line": line_no}
-            order.append(run)
-        elif last_key != run:
-            _fail(path, line_no, "run", f"run {run!r} continues here after other rows: the rows of a run "
-                  f"must be together (it started at line {runs[run]['line']})")
-        entry = runs[run]
-        if direction != entry["direction"]:
-            _fail(path, line_no, "direction", f"run {run!r} changes direction from {entry['direction']!r} "
-                  f"to {direction!r}: give each direction its own run label")
-        if entry["t"] and t <= entry["t"][-1]:
-            _fail(path, line_no, "time_s", f"{t:g} does not increase within run {run!r} "
-                  f"(previous row {entry['t'][-1]:g})")
-        entry["t"].append(t)
-        entry["v"].append(speed_mps)
-        last_key = run
-    if header is None:
-        _fail(path, None, None, "empty file (expected a header 'time_s,speed_kmh,run,direction' and rows)")
-    if not order:
-        _fail(path, None, None, "no data rows after the header")
+def _row_values(row, header, speed_col, path, line_no):
+    """(time s, speed m/s, run label, direction) of one data row, each checked."""
+    if len(row) != len(header):
+        _fail(path, line_no, None, f"expected {len(header)} values ({','.join(header)}), got {len(row)}")
+    cells = dict(zip(header, row))
+    t = _number(cells["time_s"], path, line_no, "time_s")
+    v = _number(cells[speed_col], path, line_no, speed_col)
+    if v < 0:
+        _fail(path, line_no, speed_col, f"negative speed {v:g}")
+    speed_mps = v * _SPEED_COLUMNS[speed_col]
+    if speed_mps * KMH_PER_MPS > 500.0:
+        _fail(path, line_no, speed_col, f"speed {v:g} is above 500 km/h")
+    run = cells.get("run", "1").strip()
+    if not run:
+        _fail(path, line_no, "run", "empty value (a run label, e.g. 1)")
+    direction = cells.get("direction", "a").strip().lower()
+    if direction not in DIRECTIONS:
+        _fail(path, line_no, "direction", f"{cells['direction'].strip()!r}: expected 'a' or 'b' "
+              "(the two directions of the track)")
+    return t, speed_mps, run, direction
+
+
+def _add_row(runs: dict, previous_run, values, path, line_no) -> None:
+    """Append a row's values to its run in ``runs`` (label -> rows, in file order); a run's rows must be
+    together, in one direction, in increasing time."""
+    t, speed_mps, run, direction = values
+    if run not in runs:
+        runs[run] = {"direction": direction, "t": [], "v": [], "line": line_no}
+    elif previous_run != run:
+        _fail(path, line_no, "run", f"run {run!r} continues here after other rows: the rows of a run "
+              f"must be together (it started at line {runs[run]['line']})")
+    entry = runs[run]
+    if direction != entry["direction"]:
+        _fail(path, line_no, "direction", f"run {run!r} changes direction from {entry['direction']!r} "
+              f"to {direction!r}: give each direction its own run label")
+    if entry["t"] and t <= entry["t"][-1]:
+        _fail(path, line_no, "time_s", f"{t:g} does not increase within run {run!r} "
+              f"(previous row {entry['t'][-1]:g})")
+    entry["t"].append(t)
+    entry["v"].append(speed_mps)
+
+
+def _coastdown(runs: dict, path) -> Coastdown:
+    """The :class:`Coastdown` of the runs read, each of at least 3 rows, as many in each direction."""
     result = []
-    for run in order:
-        entry = runs[run]
+    for run, entry in runs.items():
         if len(entry["t"]) < 3:
             _fail(path, entry["line"], "run", f"run {run!r} has {len(entry['t'])} row(s); a coastdown needs "
                   "at least 3")
@@ -278,6 +268,30 @@ def parse_coastdown_text(text: str, path: str = "<string>") -> Coastdown:
         _fail(path, None, "direction", f"{len(a)} run(s) in direction a but {len(b)} in direction b: the "
               "coastdown method pairs one run in each direction")
     return coastdown
+
+
+def parse_coastdown_text(text: str, path: str = "<string>") -> Coastdown:
+    """Parse coastdown CSV text (format in the module docstring); errors name path, line and column."""
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    if "\x00" in text:
+        _fail(path, text[:text.index("\x00")].count("\n") + 1, None, "NUL byte: not a text CSV file")
+    header = speed_col = previous_run = None
+    runs: dict = {}
+    for line_no, row in _rows(text, path):
+        if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
+            continue
+        if header is None:
+            header, speed_col = _header(row, path, line_no)
+            continue
+        values = _row_values(row, header, speed_col, path, line_no)
+        _add_row(runs, previous_run, values, path, line_no)
+        previous_run = values[2]
+    if header is None:
+        _fail(path, None, None, "empty file (expected a header 'time_s,speed_kmh,run,direction' and rows)")
+    if not runs:
+        _fail(path, None, None, "no data rows after the header")
+    return _coastdown(runs, path)
 
 
 def load_coastdown(path) -> Coastdown:
