@@ -296,14 +296,24 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
         cycle, vehicle, alpha=alpha, beta=beta, gamma=gamma, like=like,
         p_avg_w=None if p_avg_kw is None else p_avg_kw * 1e3, p_max_w=None if p_max_kw is None else p_max_kw * 1e3,
         e_recup_j=e_recup_j, inserts=inserts, keep=keep, decel_max_mps2=decel_max,
-        v_max_mps=None if v_max_kmh is None else v_max_kmh / 3.6, objective=objective,
-        proximity_weight=proximity_weight,
-        mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / 3.6, progress=_progress_printer(quiet),
+        v_max_mps=None if v_max_kmh is None else v_max_kmh / KMH_PER_MPS, objective=objective,
+        proximity_weight=proximity_weight, progress=_progress_printer(quiet),
+        mode_margin_mps=None if mode_margin_kmh is None else mode_margin_kmh / KMH_PER_MPS,
         va_pos95_max_m2ps3=va_pos95_max, rpa_min_mps2=rpa_min, rde_valid=rde_dynamics == "valid",
         distance_m=None if distance_km is None else distance_km * 1e3, keep_distance=keep_distance,
         drivable=drivable)
     for warning in result.warnings:
         click.echo(f"dynotools: warning: {warning}", err=True)
+    _write_outputs(result, out_path, report_path, plot_path)
+    if as_json:
+        echo_json(result.report)
+    elif not quiet:
+        click.echo(_summary(result.report, out_path))
+    sys.stdout.flush()
+
+
+def _write_outputs(result, out_path, report_path, plot_path) -> None:
+    """The transformed cycle, and the report and figure if asked for, each written whole or not at all."""
     with atomic_write(out_path) as handle:
         handle.write(result.csv_text)
     if report_path:
@@ -315,8 +325,3 @@ def transform_command(cycle_spec, vehicle_spec, like_spec, alpha, beta, gamma, p
 
         save_figure(plot_transform(result.original, result.cycle, result.modes, inserted=result.inserted_mask),
                     plot_path)
-    if as_json:
-        echo_json(result.report)
-    elif not quiet:
-        click.echo(_summary(result.report, out_path))
-    sys.stdout.flush()

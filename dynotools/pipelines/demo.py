@@ -10,6 +10,7 @@ import os
 import threading
 
 from ..cycle import load_cycle
+from ..units import KMH_PER_MPS
 from ..vehicle import load_vehicle
 from ..can.bus import open_bus
 from ..can.profile import load_profile
@@ -68,7 +69,7 @@ def run_demo(out_path, speedup: float = 20.0, cycle="ftp75", like="nedc", vehicl
     say(f"1/4 transform {original.name} to be {reference.name}-equivalent for vehicle {vehicle_obj.name} "
         f"(CasADi + IPOPT, modes kept {DEMO_MODE_MARGIN_KMH:g} km/h from their boundaries)")
     # a margin from the mode boundaries keeps the measures when the cycle is driven with small errors
-    result = transform(original, vehicle_obj, like=reference, mode_margin_mps=DEMO_MODE_MARGIN_KMH / 3.6)
+    result = transform(original, vehicle_obj, like=reference, mode_margin_mps=DEMO_MODE_MARGIN_KMH / KMH_PER_MPS)
     transformed = result.cycle
     say(f"2/4 check {transformed.name} on the driver+vehicle FMU")
     simulation = simulate_cycle(transformed, vehicle_obj)
