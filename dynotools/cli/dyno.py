@@ -319,28 +319,14 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     drive. A soak in run mode stop ends a `dyno-sim --once`.
     """
     from ..can import open_bus, ramp_down_on_signals
-    from ..runs.writers import writer_for
     from ..can.live import LiveView
     from ..can.replay import ReplayState, StopRequest
-    from ..can.session import check_cycle_fits, replay_cycle
-    from ..cycle import load_cycle
-    from ..procedures.sequence import load_procedure
-    from ..resources import is_procedure_spec
-    from ..vehicle import load_vehicle
+    from ..can.session import replay_cycle
 
     options = _replay_options(bus, rate_hz, speedup, feedback_timeout_s, ramp_decel_mps2, connect_timeout_s,
                               abort_speed_error_kmh, abort_after_s, overspeed_margin_kmh, abort_reject_share,
                               realtime, sender, band, look_ahead_s)
-    procedure = load_procedure(cycle) if is_procedure_spec(cycle) else None
-    target = procedure.drive_trace() if procedure is not None else load_cycle(cycle)
-    if vehicle_spec:
-        load_vehicle(vehicle_spec)  # fail now, not after the run
-    protocol = _load_protocol(profile_spec, dbc_path)
-    check_cycle_fits(target, protocol)
-    for path in log_path:
-        writer_for(path)                      # an unknown suffix is refused before the bus is opened
-        if Path(path).exists() and not overwrite:
-            raise InputError(f"--log {path}: exists; pass --overwrite to replace it, or give a fresh name")
+    procedure, target, protocol = _replay_inputs(cycle, vehicle_spec, profile_spec, dbc_path, log_path, overwrite)
     aid = driver_aid(target)   # serving before the bus opens: a port in use fails now
     can_bus = open_bus(**bus)
     state, stop = ReplayState(), StopRequest()
@@ -369,6 +355,30 @@ def replay_command(cycle, bus, profile_spec, dbc_path, rate_hz, speedup, log_pat
     _print_replay_result(result, log_path, as_json)
     if failure is not None:
         raise failure
+
+
+def _replay_inputs(cycle, vehicle_spec, profile_spec, dbc_path, log_paths, overwrite):
+    """(procedure or None, target cycle, protocol) of a replay, every input checked before the bus opens:
+    the cycle or procedure, the vehicle, the protocol and the cycle's fit to it, the logs' suffixes and
+    names."""
+    from ..can.session import check_cycle_fits
+    from ..cycle import load_cycle
+    from ..procedures.sequence import load_procedure
+    from ..resources import is_procedure_spec
+    from ..runs.writers import writer_for
+    from ..vehicle import load_vehicle
+
+    procedure = load_procedure(cycle) if is_procedure_spec(cycle) else None
+    target = procedure.drive_trace() if procedure is not None else load_cycle(cycle)
+    if vehicle_spec:
+        load_vehicle(vehicle_spec)  # fail now, not after the run
+    protocol = _load_protocol(profile_spec, dbc_path)
+    check_cycle_fits(target, protocol)
+    for path in log_paths:
+        writer_for(path)                      # an unknown suffix is refused before the bus is opened
+        if Path(path).exists() and not overwrite:
+            raise InputError(f"--log {path}: exists; pass --overwrite to replace it, or give a fresh name")
+    return procedure, target, protocol
 
 
 def _replay_options(bus, rate_hz, speedup, feedback_timeout_s, ramp_decel_mps2, connect_timeout_s,
