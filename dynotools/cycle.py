@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ArgumentError, CycleFileError, InputError
+from .errors import ArgumentError, CycleFileError, InputError, cell_number
 from .fileio import atomic_write
 from .physics import grade_from_percent
 from .resources import cycles_dir
@@ -417,15 +417,10 @@ def _check_header(header, path, line_no):
 
 
 def _number(cell, col, path, line_no) -> float:
-    if not cell.strip():
-        _fail(path, line_no, f"{col}: empty value")
     try:
-        value = float(cell)
-    except ValueError:
-        _fail(path, line_no, f"{col}: {cell.strip()!r} is not a number")
-    if not math.isfinite(value):
-        _fail(path, line_no, f"{col}: {cell.strip()} is not a finite number")
-    return value
+        return cell_number(cell)
+    except ValueError as err:
+        _fail(path, line_no, f"{col}: {err}")
 
 
 def _parse_row(row, header, scale, path, line_no, previous_t):

@@ -117,3 +117,24 @@ def checked_number(value, what: str, value_range: tuple, unit: str = "") -> floa
         unit = f" {unit}" if unit else ""
         raise InputError(f"{what} must be in {low:g} .. {high:g}{unit}, got {number:g}{unit}")
     return number
+
+
+def cell_number(cell: str) -> float:
+    """The finite number a text cell (of a CSV file, say) holds; a ValueError says why not: "empty
+    value", "'x' is not a number" or "inf is not a finite number". The caller names where.
+
+    >>> cell_number(" 12.5 ")
+    12.5
+    """
+    import math
+
+    text = cell.strip()
+    if not text:
+        raise ValueError("empty value")
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{text} is not a finite number")
+    return value

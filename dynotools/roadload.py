@@ -84,7 +84,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import physics
-from .errors import InputError
+from .errors import InputError, cell_number
 from .fileio import atomic_write
 from .units import KMH_PER_MPS, MPH_TO_MPS
 
@@ -187,16 +187,10 @@ def _header(row, path, line_no):
 
 
 def _number(cell, path, line_no, column):
-    text = cell.strip()
-    if not text:
-        _fail(path, line_no, column, "empty value")
     try:
-        value = float(text)
-    except ValueError:
-        _fail(path, line_no, column, f"{text!r} is not a number")
-    if not math.isfinite(value):
-        _fail(path, line_no, column, f"{text} is not a finite number")
-    return value
+        return cell_number(cell)
+    except ValueError as err:
+        _fail(path, line_no, column, str(err))
 
 
 def _rows(text, path):
