@@ -19,7 +19,10 @@ def test_demo_runs_the_whole_chain(tmp_path, cli):
     assert comparison["run"]["outcome"] == "completed"
     assert comparison["run"]["cycle"].startswith("ftp75")
     assert comparison["run"]["cycle_time_reached_s"] == pytest.approx(comparison["run"]["cycle_duration_s"])
-    assert comparison["drive_quality"]["j2951"]["rmsse_kmh"] < 3.0
+    # at speedup 100 the dyno's 50 Hz feedback is one sample per 2 s of cycle time, interpolated between, and
+    # the replay shares its process with the simulated dyno: 1.6 to 3.2 km/h on an idle machine here (0.43 at
+    # the demo's default speedup 20); tracking at realistic speedups is held to 2 km/h in test_replay.py
+    assert comparison["drive_quality"]["j2951"]["rmsse_kmh"] < 5.0
     run = read_run(out)
     assert run.complete and run.summary["outcome"] == "completed"
     assert len(run.setpoints) > 1800 and len(run.feedback) > 500

@@ -167,7 +167,7 @@ class Injector:
         while time.perf_counter() < t0 + self.duration_s:
             deadline = t0 + k * self.period
             if deadline > time.perf_counter():
-                time.sleep(deadline - time.perf_counter())
+                time.sleep(max(0.0, deadline - time.perf_counter()))  # the deadline may pass meanwhile
             kind, msg = self.frames[k % len(self.frames)]
             self.bus.send(msg)
             self.sent[kind] = self.sent.get(kind, 0) + 1
