@@ -35,6 +35,7 @@ import numpy as np
 from dynotools.can import DynoSim, ReplayOptions, SupervisionLimits, load_profile, open_bus
 from dynotools.can.session import make_fmu_model, replay_cycle
 from dynotools.cycle import Cycle
+from dynotools.units import KMH_PER_MPS
 from dynotools.vehicle import load_vehicle
 
 from common import trapezoid_speeds_kmh
@@ -43,7 +44,7 @@ from common import trapezoid_speeds_kmh
 def bench_cycle(duration_s: float) -> Cycle:
     """0 -> 50 km/h -> 0 over ``duration_s`` (1 s grid), a trapezoid (:func:`common.trapezoid_speeds_kmh`)."""
     _, v_kmh = trapezoid_speeds_kmh(duration_s)
-    return Cycle(f"bench_{int(duration_s)}s", v_kmh / 3.6, 1.0)
+    return Cycle(f"bench_{int(duration_s)}s", v_kmh / KMH_PER_MPS, 1.0)
 
 
 class FrameCounter:

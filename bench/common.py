@@ -63,7 +63,9 @@ def trapezoid_speeds_kmh(duration_s: float, top_kmh: float = 50.0):
     but at most :data:`TRAPEZOID_ACCEL_MPS2` (a short run does not reach the top)."""
     import numpy as np
 
+    from dynotools.units import KMH_PER_MPS
+
     n = int(duration_s) + 1
     t = np.arange(n, dtype=float)
-    ramp_s = max(top_kmh / 3.6 / TRAPEZOID_ACCEL_MPS2, duration_s / 5)
+    ramp_s = max(top_kmh / KMH_PER_MPS / TRAPEZOID_ACCEL_MPS2, duration_s / 5)
     return t, np.clip(np.minimum.reduce([t / ramp_s, np.ones(n), (duration_s - t) / ramp_s]), 0, None) * top_kmh
